@@ -1,0 +1,1 @@
+"""vla_jax: dexterous collaborative vision-language-action models in JAX."""
