@@ -49,3 +49,38 @@ def make_batches(n_batches: int, batch_size: int, seed: int = 1):
         x = rng.normal(size=(batch_size, 3)).astype(np.float32)
         out.append({"x": x, "y": np.tanh(x @ w)})
     return out
+
+
+class CyclingBatches:
+    """A deterministic BatchSource over a fixed list; its position is the index of the next batch."""
+
+    def __init__(self, batches):
+        self._batches = batches
+        self._index = 0
+
+    def __iter__(self):
+        return self
+
+    def __next__(self):
+        batch = self._batches[self._index % len(self._batches)]
+        self._index += 1
+        return batch
+
+    def get_state(self):
+        return {"index": self._index}
+
+    def set_state(self, state):
+        self._index = int(state["index"])
+
+
+def mlp_task(batches, loss_fn=None, evaluate=None):
+    from vla_jax.train.trainer import Task
+
+    def init(rng):
+        return MLP().init(rng, jnp.zeros((1, 3)))
+
+    def mask(params):
+        return jax.tree_util.tree_map_with_path(lambda p, _: "out" in jax.tree_util.keystr(p), params)
+
+    return Task(init=init, trainable_mask=mask, loss_fn=loss_fn or noisy_loss,
+                batches=CyclingBatches(batches), evaluate=evaluate, meta={"config": {"name": "mlp"}})
