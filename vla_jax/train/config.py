@@ -30,6 +30,9 @@ class TrainConfig:
     """The loop: how long, how big, how often to log, evaluate and checkpoint."""
 
     steps: int = 1000
+    # When > 0, the run length in passes over the training frames; the task turns it into
+    # `steps` once the dataset size is known (the paper trains 20 epochs).
+    epochs: int = 0
     # Global batch per optimizer step, summed over devices (and hosts) and micro-batches.
     batch_size: int = 24
     # Micro-batches per step: each device runs `accum_steps` forward/backward passes of
@@ -43,6 +46,10 @@ class TrainConfig:
     # The paper casts the whole network to bfloat16; weights outside the trainable mask stay
     # bf16, trainable ones (and the optimizer state) are float32 masters.
     frozen_dtype: Literal["bfloat16", "float32"] = "bfloat16"
+    # False: only the model's trainable mask (LoRA, FiLM, new modules) learns, the paper's
+    # fine-tuning recipe. True: every weight learns, for models trained from scratch (our CPU
+    # experiments, where no pretrained weights exist).
+    train_base: bool = False
 
     def __post_init__(self):
         if self.steps < 1:

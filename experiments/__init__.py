@@ -1,0 +1,1 @@
+"""Named experiments (`registry.py`), the thin entry point `run.py`, and the notebooks."""
