@@ -1,0 +1,81 @@
+"""Post-processed trajectories -> TFDS dataset + stats.json, in one dataset folder.
+
+    python -m vla_jax.data.build --processed DIR [--out DIR] [--val-fraction 0.1] [--seed 0] [--chunk 16]
+
+--processed is the --out folder of `vla_jax.data.postprocess` (it holds trajectories/); --out
+defaults to the same folder, which then holds everything: trajectories/, tfds/, stats.json.
+The build writes into a temporary folder and moves tfds/ and stats.json in at the end. It
+refuses to overwrite an existing dataset (nothing in --out is lost).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+from tqdm import tqdm
+
+from vla_jax.data.dataset import build_tfds, split_trajectories
+from vla_jax.data.postprocess import commit_output
+from vla_jax.data.stats import STATS_FILE, compute_stats, write_stats
+from vla_jax.data.trajectory import read_trajectory
+
+
+def build_dataset(processed_dir, out_dir=None, *, val_fraction: float = 0.1, seed: int = 0,
+                  chunk: int = 16) -> dict:
+    """Build the dataset folder; returns the statistics written to stats.json."""
+    processed_dir = Path(processed_dir)
+    out_dir = Path(out_dir) if out_dir is not None else processed_dir
+    for existing in (out_dir / "tfds", out_dir / STATS_FILE):
+        if existing.exists():
+            raise FileExistsError(f"{existing}: field '--out': a dataset is already there; expected a folder "
+                                  f"without tfds/ and {STATS_FILE} (remove them or choose another --out)")
+    paths = sorted((processed_dir / "trajectories").glob("*.h5"))
+    if not paths:
+        raise FileNotFoundError(f"{processed_dir / 'trajectories'}: field '--processed': no trajectory files; "
+                                f"expected *.h5 written by `python -m vla_jax.data.postprocess`")
+    trajectories = [read_trajectory(p) for p in tqdm(paths, desc="reading trajectories", unit="file")]
+    cameras = {t.cameras for t in trajectories}
+    if len(cameras) != 1:
+        raise ValueError(f"{processed_dir}: field 'cameras': trajectories disagree {sorted(cameras)}; expected one camera set")
+    by_id = {p.stem: p for p in paths}
+    split = split_trajectories(list(by_id), val_fraction, seed)
+    stats = compute_stats(trajectories, {"seed": seed, "val_fraction": val_fraction, **split}, chunk=chunk)
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.build-"))
+    tmp.chmod(0o755)
+    try:
+        build_tfds({name: [by_id[i] for i in ids] for name, ids in split.items()}, cameras.pop(), tmp / "tfds")
+        write_stats(stats, tmp)
+        commit_output(tmp, out_dir)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp)
+    return stats
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m vla_jax.data.build", description=__doc__.split("\n")[0])
+    parser.add_argument("--processed", required=True, type=Path)
+    parser.add_argument("--out", type=Path, default=None)
+    parser.add_argument("--val-fraction", type=float, default=0.1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--chunk", type=int, default=16, help="action chunk used for the compact-action statistics")
+    args = parser.parse_args(argv)
+    try:
+        stats = build_dataset(args.processed, args.out, val_fraction=args.val_fraction, seed=args.seed, chunk=args.chunk)
+    except (FileExistsError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    counts = stats["counts"]
+    print(f"dataset: {counts['trajectories']} trajectories, {counts['frames']} frames "
+          f"(train {len(stats['split']['train'])}, val {len(stats['split']['val'])}) in {args.out or args.processed}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,175 @@
+"""The training loader: random frames across trajectories -> fixed-shape numpy batches.
+
+As in the paper's pipeline, frames are sampled at random from all trajectories of a split; each
+frame is turned into model inputs by the processor (`ObservationTransform` plus the history,
+chunk and label logic here), and samples are stacked into a batch by the collator. Batch keys
+and shapes are the contract in docs/ARCHITECTURE.md. B batch, N cameras, R resolution,
+L prompt length, H proprio history, K action chunk.
+
+Determinism and resumption: the stream of frames is the concatenation of per-epoch
+permutations, epoch e shuffled by `default_rng([seed, e])`, so batch number b is a pure function
+of (dataset, config, b) and the loader's whole position is `LoaderState(epoch, index, seed)`.
+Worker threads build upcoming batches ahead of time (JPEG decoding and OpenCV resizing release
+the GIL); the order of batches does not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from vla_jax.data.dataset import Episode, dataset_cameras, read_episodes
+from vla_jax.data.recording import CAMERA_NAMES, decode_jpeg
+from vla_jax.data.stats import collaborators, read_stats
+from vla_jax.data.tokenizer import load_tokenizer
+from vla_jax.data.transforms import ObservationTransform
+
+
+@dataclasses.dataclass(frozen=True)
+class LoaderConfig:
+    batch_size: int = 8
+    history: int = 2
+    chunk: int = 16
+    image_size: int = 224
+    cameras: tuple[str, ...] = CAMERA_NAMES
+    seed: int = 0
+    max_prompt_len: int = 32
+    workers: int = 2
+    prefetch: int = 4  # batches built ahead of the consumer
+    split: str = "train"
+    shuffle: bool = True  # False: frames in dataset order (evaluation)
+    tokenizer_dir: str | None = None  # a checkpoint folder with tokenizer.model; None: bytes
+
+
+@dataclasses.dataclass(frozen=True)
+class LoaderState:
+    """The loader's position, part of the training state: next frame = permutation(epoch)[index]."""
+
+    epoch: int = 0
+    index: int = 0
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "LoaderState":
+        return cls(**{k: int(data[k]) for k in ("epoch", "index", "seed")})
+
+
+def history_indices(t: int, history: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames t-H+1 .. t (oldest first), clamped at the episode start; pad marks the clamped ones."""
+    wanted = np.arange(t - history + 1, t + 1)
+    return np.maximum(wanted, 0), wanted < 0
+
+
+def chunk_indices(t: int, chunk: int, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frames t .. t+K-1, clamped at the episode end (repeating the last action); mask marks the real ones."""
+    wanted = np.arange(t, t + chunk)
+    return np.minimum(wanted, length - 1), wanted < length
+
+
+def shard_batch(batch: dict[str, np.ndarray], num_devices: int) -> dict[str, np.ndarray]:
+    """[B, ...] -> [devices, B / devices, ...] for the data-parallel train step."""
+    size = len(next(iter(batch.values())))
+    if size % num_devices:
+        raise ValueError(f"batch_size {size} is not divisible by {num_devices} devices; expected a multiple")
+    return {k: v.reshape(num_devices, size // num_devices, *v.shape[1:]) for k, v in batch.items()}
+
+
+class Loader:
+    """Iterate with `for batch in loader`; `loader.state` is the position after the last batch yielded."""
+
+    def __init__(self, dataset_dir, config: LoaderConfig = LoaderConfig(), *, stats: dict | None = None):
+        self.dataset_dir, self.config = Path(dataset_dir), config
+        self.stats = stats if stats is not None else read_stats(self.dataset_dir)
+        available = dataset_cameras(self.dataset_dir)
+        missing = [c for c in config.cameras if c not in available]
+        if missing:
+            raise ValueError(f"{self.dataset_dir}: field 'cameras': dataset has {available}; "
+                             f"LoaderConfig.cameras asks also for {missing}")
+        self._camera_axis = [available.index(c) for c in config.cameras]
+        self.episodes: list[Episode] = read_episodes(self.dataset_dir, config.split)
+        if not self.episodes:
+            raise ValueError(f"{self.dataset_dir}: split '{config.split}' has no episodes")
+        self.transform = ObservationTransform(config.image_size, config.max_prompt_len,
+                                              load_tokenizer(config.tokenizer_dir))
+        self._prompts = {p: self.transform.prompt(p) for p in {e.prompt for e in self.episodes}}
+        names = collaborators(self.stats)
+        self._collaborator = [names.index(e.collaborator) if e.collaborator in names else -1 for e in self.episodes]
+        lengths = np.array([len(e) for e in self.episodes])
+        self._frame_episode = np.repeat(np.arange(len(lengths)), lengths)
+        self._frame_step = np.concatenate([np.arange(n) for n in lengths])
+        self.state = LoaderState(seed=config.seed)
+        self._permutations: dict[int, np.ndarray] = {}
+
+    @property
+    def num_frames(self) -> int:
+        return len(self._frame_episode)
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return -(-self.num_frames // self.config.batch_size)
+
+    def _permutation(self, epoch: int) -> np.ndarray:
+        if epoch not in self._permutations:
+            if len(self._permutations) > 4:
+                self._permutations.pop(min(self._permutations))
+            self._permutations[epoch] = (np.random.default_rng([self.config.seed, epoch]).permutation(self.num_frames)
+                                         if self.config.shuffle else np.arange(self.num_frames))
+        return self._permutations[epoch]
+
+    def sample(self, episode_index: int, t: int) -> dict[str, np.ndarray]:
+        """One frame's model inputs and labels (the processor)."""
+        cfg, ep = self.config, self.episodes[episode_index]
+        past, pad = history_indices(t, cfg.history)
+        future, mask = chunk_indices(t, cfg.chunk, len(ep))
+        images = [decode_jpeg(ep.images[c][t]) for c in cfg.cameras]
+        return {
+            **self.transform.images(images),
+            **self._prompts[ep.prompt],
+            "proprio": ep.state[past],
+            "proprio_pad": pad,
+            "state": ep.state[t],
+            "raw_actions": ep.action[future],
+            "action_mask": mask,
+            "keypoints": ep.keypoints[t, self._camera_axis],
+            "keypoints_visible": ep.keypoints_visible[t, self._camera_axis],
+            "target_cube": np.int32(ep.target_cube),
+            "collaborator": np.int32(self._collaborator[episode_index]),
+        }
+
+    def batch_at(self, position: int) -> dict[str, np.ndarray]:
+        """The batch of the B frames starting at flat stream position `position` (the collator)."""
+        samples = []
+        for p in range(position, position + self.config.batch_size):
+            frame = self._permutation(p // self.num_frames)[p % self.num_frames]
+            samples.append(self.sample(int(self._frame_episode[frame]), int(self._frame_step[frame])))
+        return {k: np.stack([s[k] for s in samples]) for k in samples[0]}
+
+    def restore(self, state: LoaderState) -> None:
+        if state.seed != self.config.seed:
+            raise ValueError(f"LoaderState.seed {state.seed} does not match LoaderConfig.seed {self.config.seed}")
+        self.state = state
+
+    def __iter__(self):
+        cfg = self.config
+        position = self.state.epoch * self.num_frames + self.state.index
+        with ThreadPoolExecutor(max(1, cfg.workers), thread_name_prefix="vla-loader") as pool:
+            pending = collections.deque()
+            try:
+                while True:
+                    while len(pending) < max(1, cfg.prefetch):
+                        start = position + len(pending) * cfg.batch_size
+                        pending.append(pool.submit(self.batch_at, start))
+                    batch = pending.popleft().result()
+                    position += cfg.batch_size
+                    self.state = LoaderState(position // self.num_frames, position % self.num_frames, cfg.seed)
+                    yield batch
+            finally:
+                for future in pending:
+                    future.cancel()

@@ -1,0 +1,76 @@
+"""Observation transforms shared by training, evaluation and serving.
+
+Small frozen dataclasses, so that a rollout or the model server applies exactly the training
+preprocessing: resize each camera image to the model's resolution R, normalise it once per vision
+encoder, tokenise the prompt to a fixed length. N cameras, R resolution, L prompt length, H history.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+
+from vla_jax.data.tokenizer import Tokenizer, tokenize
+
+SIGLIP_MEAN, SIGLIP_STD = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)
+IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)  # DINOv2's
+
+
+@dataclasses.dataclass(frozen=True)
+class ResizeImage:
+    """uint8 [H, W, 3] -> uint8 [R, R, 3]; area averaging when shrinking (no aliasing), bilinear when enlarging."""
+
+    size: int
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        if image.shape[:2] == (self.size, self.size):
+            return image
+        shrinking = image.shape[0] > self.size or image.shape[1] > self.size
+        return cv2.resize(image, (self.size, self.size), interpolation=cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+
+
+@dataclasses.dataclass(frozen=True)
+class NormalizeImage:
+    """uint8 [..., 3] -> float32 [..., 3]: (x / 255 - mean) / std per channel."""
+
+    mean: tuple[float, float, float]
+    std: tuple[float, float, float]
+
+    def __call__(self, image: np.ndarray) -> np.ndarray:
+        scale = np.float32(1.0 / 255.0) / np.asarray(self.std, np.float32)
+        offset = np.asarray(self.mean, np.float32) / np.asarray(self.std, np.float32)
+        return image.astype(np.float32) * scale - offset
+
+
+SIGLIP_NORMALIZE = NormalizeImage(SIGLIP_MEAN, SIGLIP_STD)
+DINO_NORMALIZE = NormalizeImage(IMAGENET_MEAN, IMAGENET_STD)
+
+
+@dataclasses.dataclass(frozen=True)
+class ObservationTransform:
+    """One observation -> model inputs (the keys of the training batch, without a batch axis).
+
+    images: N uint8 [H, W, 3] in the order of the model's cameras; proprio: raw states [H, 23],
+    oldest first (not normalised: the codec does that inside the jitted step).
+    """
+
+    image_size: int
+    max_prompt_len: int
+    tokenizer: Tokenizer
+
+    def images(self, images) -> dict[str, np.ndarray]:
+        resize = ResizeImage(self.image_size)
+        resized = np.stack([resize(image) for image in images])  # uint8 [N, R, R, 3]
+        return {"pixels_siglip": SIGLIP_NORMALIZE(resized), "pixels_dino": DINO_NORMALIZE(resized)}
+
+    def prompt(self, prompt: str) -> dict[str, np.ndarray]:
+        tokens, mask = tokenize(self.tokenizer, prompt, self.max_prompt_len)  # int32 [L], bool [L]
+        return {"tokens": tokens, "token_mask": mask}
+
+    def __call__(self, images, prompt: str, proprio: np.ndarray) -> dict[str, np.ndarray]:
+        proprio = np.asarray(proprio, np.float32)
+        if proprio.ndim != 2 or proprio.shape[1] != 23:
+            raise ValueError(f"proprio: expected raw states [H, 23], got shape {proprio.shape}")
+        return {**self.images(images), **self.prompt(prompt), "proprio": proprio, "state": proprio[-1]}
