@@ -343,11 +343,22 @@ def _read_camera(path, f, name: str, complete: bool) -> CameraStream:
     return CameraStream(spec, s["timestamps"], jpeg, s["jpeg_end"], poses)
 
 
+def _open_for_reading(path: Path) -> h5py.File:
+    try:
+        return h5py.File(path, "r")
+    except OSError as e:
+        # A crashed SWMR writer leaves the file flagged "open for write"; a SWMR reader may still
+        # open it and sees everything up to the last flush.
+        if "already open for write" not in str(e):
+            raise
+        return h5py.File(path, "r", libver="latest", swmr=True)
+
+
 def read_recording(path) -> Recording:
     """Open and validate one raw recording; every problem raises `RecordingError`."""
     path = Path(path)
     try:
-        f = h5py.File(path, "r")
+        f = _open_for_reading(path)
     except OSError as e:
         raise RecordingError(path, "<file>", f"not a readable HDF5 file (truncated or corrupt?): {e}") from e
     with f:
