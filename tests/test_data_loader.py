@@ -1,0 +1,213 @@
+"""Dataset build, statistics and the loader, on a round trip from synthetic raw recordings.
+
+recording -> postprocess -> TFDS dataset + stats.json -> loader batches, compared with the
+post-processed trajectories they came from.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from vla_jax.data import postprocess as pp
+from vla_jax.data.build import build_dataset, main as build_main
+from vla_jax.data.dataset import read_episodes, split_trajectories
+from vla_jax.data.loader import Loader, LoaderConfig, LoaderState, chunk_indices, history_indices, shard_batch
+from vla_jax.data.recording import decode_jpeg
+from vla_jax.data.synthetic import write_synthetic_recording
+from vla_jax.data.trajectory import read_trajectory
+from vla_jax.data.transforms import DINO_NORMALIZE, IMAGENET_MEAN, IMAGENET_STD, SIGLIP_NORMALIZE, ResizeImage
+
+SMALL = LoaderConfig(batch_size=4, image_size=16, workers=2, prefetch=2, max_prompt_len=32)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("ds")
+    for i in range(4):
+        write_synthetic_recording(root / "raw" / f"ep{i}.h5", seed=i, duration_s=1.8 + 0.2 * i, image_size=24,
+                                  task=("pick", "pass")[i % 2], target_cube=(0, 1, -1, 0)[i], collaborator="AB"[i // 2])
+    pp.postprocess(root / "raw", root / "ds")
+    stats = build_dataset(root / "ds", val_fraction=0.25, seed=3)
+    return root / "ds", stats
+
+
+def test_stats_layout(dataset):
+    path, stats = dataset
+    on_disk = json.loads((path / "stats.json").read_text())
+    assert on_disk == json.loads(json.dumps(stats))
+    for key, dim in (("proprio", 23), ("raw_action", 23), ("compact_action", 22)):
+        assert set(stats[key]) == {"mean", "std", "q01", "q99", "min", "max"}
+        assert all(len(v) == dim for v in stats[key].values())
+    pca = stats["hand_pca"]
+    assert len(pca["mean"]) == 16 and np.shape(pca["components"]) == (16, 16)
+    np.testing.assert_allclose(sum(pca["explained_variance_ratio"]), 1.0, atol=1e-5)
+    counts = stats["counts"]
+    assert counts["trajectories"] == 4 and counts["per_collaborator"] == {"A": 2, "B": 2}
+    assert counts["per_task"] == {"pass": 2, "pick": 2}
+    split = stats["split"]
+    assert len(split["val"]) == 1 and sorted(split["train"] + split["val"]) == ["ep0", "ep1", "ep2", "ep3"]
+    assert split["seed"] == 3 and split["val_fraction"] == 0.25
+    # Normalisers come from the train split only: the proprio mean is the train frames' mean.
+    train = [read_trajectory(path / "trajectories" / f"{i}.h5") for i in split["train"]]
+    np.testing.assert_allclose(stats["proprio"]["mean"], np.concatenate([t.state for t in train]).mean(0), atol=1e-5)
+    assert counts["frames"] == sum(len(read_trajectory(p)) for p in (path / "trajectories").glob("*.h5"))
+
+
+def test_split_is_deterministic_by_trajectory():
+    ids = [f"t{i}" for i in range(20)]
+    a = split_trajectories(ids, 0.2, seed=5)
+    assert a == split_trajectories(list(reversed(ids)), 0.2, seed=5)
+    assert len(a["val"]) == 4 and not set(a["val"]) & set(a["train"])
+    assert a != split_trajectories(ids, 0.2, seed=6)
+
+
+def test_build_refuses_to_overwrite(dataset, capsys):
+    path, _ = dataset
+    assert build_main(["--processed", str(path)]) == 1
+    assert "already there" in capsys.readouterr().err
+
+
+def test_episodes_read_back_without_tensorflow(dataset):
+    import sys
+
+    path, stats = dataset
+    episodes = read_episodes(path, "train")
+    assert "tensorflow" not in sys.modules
+    assert [e.trajectory_id for e in episodes] == stats["split"]["train"]
+    for ep in episodes:
+        traj = read_trajectory(path / "trajectories" / f"{ep.trajectory_id}.h5")
+        np.testing.assert_array_equal(ep.state, traj.state)
+        np.testing.assert_array_equal(ep.action, traj.action)
+        np.testing.assert_array_equal(ep.keypoints_visible, traj.keypoints_visible)
+        assert ep.images["front"] == traj.images["front"] and ep.prompt == traj.prompt
+
+
+def test_history_and_chunk_indices():
+    idx, pad = history_indices(0, 3)
+    np.testing.assert_array_equal(idx, [0, 0, 0])
+    np.testing.assert_array_equal(pad, [True, True, False])
+    idx, pad = history_indices(1, 2)
+    np.testing.assert_array_equal(idx, [0, 1])
+    np.testing.assert_array_equal(pad, [False, False])
+    idx, mask = chunk_indices(8, 4, 10)
+    np.testing.assert_array_equal(idx, [8, 9, 9, 9])
+    np.testing.assert_array_equal(mask, [True, True, False, False])
+
+
+def test_samples_at_episode_start_and_end(dataset):
+    path, _ = dataset
+    loader = Loader(path, SMALL)
+    ep = loader.episodes[0]
+    first = loader.sample(0, 0)
+    np.testing.assert_array_equal(first["proprio"], np.stack([ep.state[0], ep.state[0]]))
+    np.testing.assert_array_equal(first["proprio_pad"], [True, False])
+    np.testing.assert_array_equal(first["state"], ep.state[0])
+    np.testing.assert_array_equal(first["raw_actions"], ep.action[:16])
+    assert first["action_mask"].all()
+    t = len(ep) - 3
+    last = loader.sample(0, t)
+    np.testing.assert_array_equal(last["action_mask"], np.arange(16) < 3)
+    np.testing.assert_array_equal(last["raw_actions"][:3], ep.action[t:])
+    np.testing.assert_array_equal(last["raw_actions"][3:], np.repeat(ep.action[-1:], 13, axis=0))
+    np.testing.assert_array_equal(last["proprio"], ep.state[t - 1 : t + 1])
+    assert not last["proprio_pad"].any()
+
+
+def test_batch_contract_shapes_and_values(dataset):
+    path, stats = dataset
+    loader = Loader(path, SMALL)
+    batch = next(iter(loader))
+    b, n, r = 4, 4, 16
+    expected = {"pixels_siglip": ((b, n, r, r, 3), np.float32), "pixels_dino": ((b, n, r, r, 3), np.float32),
+                "tokens": ((b, 32), np.int32), "token_mask": ((b, 32), np.bool_), "proprio": ((b, 2, 23), np.float32),
+                "proprio_pad": ((b, 2), np.bool_), "state": ((b, 23), np.float32),
+                "raw_actions": ((b, 16, 23), np.float32), "action_mask": ((b, 16), np.bool_),
+                "keypoints": ((b, n, 21, 2), np.float32), "keypoints_visible": ((b, n), np.bool_),
+                "target_cube": ((b,), np.int32), "collaborator": ((b,), np.int32)}
+    assert {k: (v.shape, v.dtype) for k, v in batch.items()} == expected
+    np.testing.assert_array_equal(batch["state"], batch["proprio"][:, -1])
+    # Recompute the first sample's images and labels by hand from the stored trajectory.
+    frame = loader._permutation(0)[0]
+    e, t = loader._frame_episode[frame], loader._frame_step[frame]
+    ep = loader.episodes[e]
+    image = ResizeImage(16)(decode_jpeg(ep.images["top"][t])).astype(np.float32) / 255
+    np.testing.assert_allclose(batch["pixels_siglip"][0, 3], (image - 0.5) / 0.5, atol=1e-5)
+    np.testing.assert_allclose(batch["pixels_dino"][0, 3], (image - IMAGENET_MEAN) / IMAGENET_STD, atol=1e-5)
+    assert batch["target_cube"][0] == ep.target_cube
+    assert batch["collaborator"][0] == sorted(stats["counts"]["per_collaborator"]).index(ep.collaborator)
+    text = bytes(int(i) - 3 for i in batch["tokens"][0][batch["token_mask"][0]][1:]).decode()
+    assert text == ep.prompt and batch["tokens"][0][~batch["token_mask"][0]].sum() == 0
+
+
+def test_camera_subset_selects_keypoint_columns(dataset):
+    path, _ = dataset
+    loader = Loader(path, LoaderConfig(batch_size=2, image_size=16, cameras=("top", "front")))
+    s = loader.sample(1, 4)
+    ep = loader.episodes[1]
+    np.testing.assert_array_equal(s["keypoints"], ep.keypoints[4, [3, 2]])
+    with pytest.raises(ValueError, match="cameras"):
+        Loader(path, LoaderConfig(cameras=("front", "side")))
+
+
+def take(loader, n):
+    it = iter(loader)
+    return [next(it) for _ in range(n)]
+
+
+def test_deterministic_for_a_seed_and_independent_of_workers(dataset):
+    path, _ = dataset
+    a = take(Loader(path, SMALL), 3)
+    b = take(Loader(path, LoaderConfig(**{**SMALL.__dict__, "workers": 1, "prefetch": 1})), 3)
+    for x, y in zip(a, b):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    c = take(Loader(path, LoaderConfig(**{**SMALL.__dict__, "seed": 1})), 1)[0]
+    assert not np.array_equal(a[0]["raw_actions"], c["raw_actions"])
+
+
+def test_epoch_covers_every_frame_once(dataset):
+    path, _ = dataset
+    loader = Loader(path, LoaderConfig(batch_size=1, image_size=8))
+    order = loader._permutation(0)
+    assert sorted(order) == list(range(loader.num_frames))
+    assert not np.array_equal(order, loader._permutation(1))
+
+
+def test_resume_continues_the_same_stream(dataset):
+    path, _ = dataset
+    loader = Loader(path, SMALL)
+    steps = loader.steps_per_epoch + 2  # past an epoch boundary
+    full = take(loader, steps + 2)
+    first = Loader(path, SMALL)
+    take(first, steps)
+    saved = json.loads(json.dumps(first.state.to_dict()))
+    assert saved == {"epoch": 1, "index": (steps * 4) % loader.num_frames, "seed": 0}
+    resumed = Loader(path, SMALL)
+    resumed.restore(LoaderState.from_dict(saved))
+    for x, y in zip(full[steps:], take(resumed, 2)):
+        for k in x:
+            np.testing.assert_array_equal(x[k], y[k])
+    with pytest.raises(ValueError, match="seed"):
+        resumed.restore(LoaderState(0, 0, seed=99))
+
+
+def test_shard_batch():
+    batch = {"x": np.arange(24).reshape(8, 3), "y": np.arange(8)}
+    sharded = shard_batch(batch, 4)
+    assert sharded["x"].shape == (4, 2, 3) and sharded["y"].shape == (4, 2)
+    np.testing.assert_array_equal(sharded["x"][1, 0], [6, 7, 8])
+    with pytest.raises(ValueError, match="divisible"):
+        shard_batch(batch, 3)
+
+
+def test_normalisation_constants():
+    pixels = np.array([[[0, 128, 255]]], np.uint8)
+    np.testing.assert_allclose(SIGLIP_NORMALIZE(pixels), [[[-1.0, 128 / 255 * 2 - 1, 1.0]]], atol=1e-6)
+    np.testing.assert_allclose(DINO_NORMALIZE(pixels)[0, 0],
+                               (np.array([0, 128, 255]) / 255 - IMAGENET_MEAN) / IMAGENET_STD, atol=1e-6)
+
+
+def test_resize_of_a_constant_image_is_constant():
+    image = np.full((48, 32, 3), 77, np.uint8)
+    assert (ResizeImage(16)(image) == 77).all() and ResizeImage(64)(image).shape == (64, 64, 3)
