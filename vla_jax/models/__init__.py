@@ -1,0 +1,1 @@
+"""The VLA model: ViT encoders with FiLM, projector, LLaMA decoder with LoRA, action and hand heads."""

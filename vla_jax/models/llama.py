@@ -1,0 +1,167 @@
+"""LLaMA-2 decoder: RMSNorm, rotary position embeddings, SwiGLU, grouped-query attention.
+
+Array letters: B batch, T tokens, D width, N query heads, G key/value heads, E head width, V vocab.
+
+The layout follows transformers' `LlamaForCausalLM` (rotary embedding by `rotate_half` over the two
+halves of each head, which is how HF checkpoints store q/k). The decoder takes input embeddings,
+positions and a boolean attention mask, so the VLA can build its own sequence and mask (vla.py);
+`logits` adds the LM head for the standalone language model. Layers are either unrolled
+(`layers_0`, `layers_1`, ...) or one `lax.scan` over stacked weights (`layers`, leading axis =
+layer) with optional rematerialisation, by config (`to_layer_layout` converts between the two).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import traverse_util
+
+from vla_jax.models.lora import Dense, LoRAConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class LlamaConfig:
+    vocab_size: int
+    width: int
+    depth: int
+    heads: int
+    kv_heads: int
+    mlp_dim: int
+    rope_theta: float = 10000.0
+    norm_eps: float = 1e-5
+    scan_layers: bool = False
+    remat_policy: str | None = None  # a name in jax.checkpoint_policies, e.g. "nothing_saveable"
+
+    def __post_init__(self):
+        if self.width % self.heads or self.heads % self.kv_heads:
+            raise ValueError(f"LlamaConfig: width {self.width}, heads {self.heads}, kv_heads {self.kv_heads} "
+                             "must satisfy width % heads == 0 and heads % kv_heads == 0")
+        if self.remat_policy is not None and not hasattr(jax.checkpoint_policies, self.remat_policy):
+            raise ValueError(f"LlamaConfig: remat_policy {self.remat_policy!r} is not in jax.checkpoint_policies")
+
+    @property
+    def head_dim(self) -> int:
+        return self.width // self.heads
+
+
+class RMSNorm(nn.Module):
+    eps: float
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        weight = self.param("weight", nn.initializers.ones, (x.shape[-1],), jnp.float32)
+        x32 = x.astype(jnp.float32)
+        normed = x32 * jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + self.eps)
+        return (weight * normed).astype(x.dtype)
+
+
+def rotary_tables(positions: jax.Array, head_dim: int, theta: float) -> tuple[jax.Array, jax.Array]:
+    """[B, T] integer positions -> cos, sin of shape [B, T, 1, E] (both halves share frequencies)."""
+    inv_freq = 1.0 / (theta ** (jnp.arange(0, head_dim, 2, dtype=jnp.float32) / head_dim))
+    angles = positions.astype(jnp.float32)[..., None] * inv_freq
+    angles = jnp.concatenate([angles, angles], axis=-1)[:, :, None, :]
+    return jnp.cos(angles), jnp.sin(angles)
+
+
+def apply_rotary(x: jax.Array, cos: jax.Array, sin: jax.Array) -> jax.Array:
+    x32 = x.astype(jnp.float32)
+    first, second = jnp.split(x32, 2, axis=-1)
+    rotated = jnp.concatenate([-second, first], axis=-1)
+    return (x32 * cos + rotated * sin).astype(x.dtype)
+
+
+class LlamaBlock(nn.Module):
+    config: LlamaConfig
+    lora: LoRAConfig
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array):
+        cfg = self.config
+        b, t, _ = x.shape
+        e = cfg.head_dim
+        h = RMSNorm(cfg.norm_eps, name="attn_norm")(x)
+        q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(h)
+        k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(h)
+        v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(h)
+        cos, sin = rotary
+        q = apply_rotary(q.reshape(b, t, cfg.heads, e), cos, sin)
+        k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
+        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask)
+        x = x + Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
+            attended.reshape(b, t, cfg.heads * e))
+        h = RMSNorm(cfg.norm_eps, name="mlp_norm")(x)
+        gate = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="gate_proj")(h)
+        up = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="up_proj")(h)
+        x = x + Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="down_proj")(jax.nn.silu(gate) * up)
+        return x, None
+
+
+class Llama(nn.Module):
+    config: LlamaConfig
+    lora: LoRAConfig
+    dtype: Any = jnp.float32
+
+    def setup(self):
+        cfg = self.config
+        block = LlamaBlock
+        if cfg.remat_policy is not None:
+            block = nn.remat(block, policy=getattr(jax.checkpoint_policies, cfg.remat_policy), prevent_cse=not cfg.scan_layers)
+        if cfg.scan_layers:
+            self.layers = nn.scan(block, variable_axes={"params": 0}, split_rngs={"params": True},
+                                  in_axes=(nn.broadcast, nn.broadcast), length=cfg.depth)(cfg, self.lora, self.dtype)
+        else:
+            self.layers = [block(cfg, self.lora, self.dtype) for _ in range(cfg.depth)]
+        self.embed_tokens = nn.Embed(cfg.vocab_size, cfg.width, embedding_init=nn.initializers.normal(0.02))
+        self.norm = RMSNorm(cfg.norm_eps)
+        # The output head is a frozen part of the language model; LoRA targets the decoder only.
+        self.lm_head = nn.Dense(cfg.vocab_size, use_bias=False, dtype=self.dtype)
+
+    def embed(self, tokens: jax.Array) -> jax.Array:
+        """[B, T] int -> [B, T, D]."""
+        return self.embed_tokens(tokens).astype(self.dtype)
+
+    def __call__(self, embeddings: jax.Array, positions: jax.Array, mask: jax.Array) -> jax.Array:
+        """[B, T, D] inputs, [B, T] positions, [B, 1, T, T] bool mask (query, key) -> [B, T, D] final hidden."""
+        rotary = rotary_tables(positions, self.config.head_dim, self.config.rope_theta)
+        x = embeddings.astype(self.dtype)
+        if self.config.scan_layers:
+            x, _ = self.layers(x, rotary, mask)
+        else:
+            for layer in self.layers:
+                x, _ = layer(x, rotary, mask)
+        return self.norm(x)
+
+    def logits(self, hidden: jax.Array) -> jax.Array:
+        return self.lm_head(hidden).astype(jnp.float32)
+
+    def causal_lm(self, tokens: jax.Array, token_mask: jax.Array) -> jax.Array:
+        """The standalone language model: right-padded [B, T] tokens -> [B, T, V] logits."""
+        t = tokens.shape[1]
+        causal = jnp.tril(jnp.ones((t, t), bool))
+        mask = (causal[None] & token_mask[:, None, :])[:, None]
+        positions = jnp.broadcast_to(jnp.arange(t), tokens.shape)
+        return self.logits(self(self.embed(tokens), positions, mask))
+
+
+def to_layer_layout(llm_params: dict, scan_layers: bool) -> dict:
+    """Convert a Llama parameter tree between unrolled (`layers_i`) and scanned (`layers`) layouts."""
+    flat = traverse_util.flatten_dict(llm_params)
+    unrolled = {k: v for k, v in flat.items() if k[0].startswith("layers_")}
+    stacked = {k: v for k, v in flat.items() if k[0] == "layers"}
+    rest = {k: v for k, v in flat.items() if not k[0].startswith("layers")}
+    if scan_layers and unrolled:
+        depth = 1 + max(int(k[0].split("_")[1]) for k in unrolled)
+        leaves = {k[1:] for k in unrolled}
+        rest.update({("layers",) + leaf: jnp.stack([unrolled[(f"layers_{i}",) + leaf] for i in range(depth)])
+                     for leaf in leaves})
+    elif not scan_layers and stacked:
+        for key, value in stacked.items():
+            rest.update({(f"layers_{i}",) + key[1:]: value[i] for i in range(value.shape[0])})
+    else:
+        rest.update(unrolled | stacked)
+    return traverse_util.unflatten_dict(rest)

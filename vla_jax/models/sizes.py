@@ -1,0 +1,56 @@
+"""Named model sizes: `tiny` (every test), `small` (the default CPU experiments), `paper` (OpenVLA-7B).
+
+`paper` is the real architecture: DINOv2 ViT-L/14-reg4 and SigLIP So400m/14 at 224 px (256
+patches each), the 2176 -> 8704 -> 4096 -> 4096 projector, LLaMA-2-7B with OpenVLA's padded
+vocabulary of 32064, and a 1024-wide head. `small` was sized so a training step at batch 16 with
+two cameras fits the CPU time budget (benchmarks/model_step.py measures it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+
+from vla_jax.models.llama import LlamaConfig
+from vla_jax.models.vit import ViTConfig
+from vla_jax.models.vla import VLAConfig
+
+LLAMA_VOCAB = 32064
+
+
+def _dino(width, depth, heads, mlp, patch, image):
+    return ViTConfig(width=width, depth=depth, heads=heads, mlp_dim=mlp, patch=patch, image_size=image,
+                     class_token=True, registers=4, layer_scale=True, activation="gelu")
+
+
+def _siglip(width, depth, heads, mlp, patch, image):
+    return ViTConfig(width=width, depth=depth, heads=heads, mlp_dim=mlp, patch=patch, image_size=image,
+                     class_token=False, registers=0, layer_scale=False, activation="gelu_tanh")
+
+
+SIZES = {
+    "tiny": VLAConfig(
+        siglip=_siglip(32, 2, 2, 64, 8, 16),
+        dino=_dino(32, 2, 2, 64, 8, 16),
+        llm=LlamaConfig(vocab_size=LLAMA_VOCAB, width=64, depth=2, heads=4, kv_heads=2, mlp_dim=128),
+        chunk=4, action_dim=10, head_hidden=32),
+    "small": VLAConfig(
+        siglip=_siglip(64, 3, 2, 128, 8, 32),
+        dino=_dino(64, 3, 2, 128, 8, 32),
+        llm=LlamaConfig(vocab_size=LLAMA_VOCAB, width=128, depth=3, heads=4, kv_heads=2, mlp_dim=256),
+        chunk=16, action_dim=10, head_hidden=128),
+    "paper": VLAConfig(
+        siglip=_siglip(1152, 27, 16, 4304, 14, 224),
+        dino=_dino(1024, 24, 16, 4096, 14, 224),
+        llm=LlamaConfig(vocab_size=LLAMA_VOCAB, width=4096, depth=32, heads=32, kv_heads=32, mlp_dim=11008),
+        chunk=16, action_dim=10, head_hidden=1024, dtype="bfloat16"),
+}
+
+
+def get_config(name: str, **changes) -> VLAConfig:
+    """The named size, with top-level VLAConfig fields replaced (e.g. action_dim=23, chunk=8)."""
+    if name not in SIZES:
+        close = difflib.get_close_matches(name, SIZES, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise KeyError(f"unknown model size {name!r} (known: {', '.join(SIZES)}){hint}")
+    return dataclasses.replace(SIZES[name], **changes)

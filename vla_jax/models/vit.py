@@ -1,0 +1,138 @@
+"""One Vision Transformer covering DINOv2-with-registers and SigLIP by configuration.
+
+Array letters: B batch (images), R image side, P patches, T tokens (prefix + patches), D width.
+
+DINOv2 ViT-L/14-reg4: a class token and 4 register tokens in front of the patches, position
+embeddings on the patches only (timm's `no_embed_class`), LayerScale after both sub-blocks, exact
+GELU. SigLIP So400m/14: no prefix tokens, no LayerScale, tanh-approximated GELU (the activation
+big_vision trained it with). As OpenVLA does, the features are the patch tokens output by the
+second-to-last block (`feature_block`), before any final norm; later blocks are still built (so
+whole checkpoints load) but under `jit` their unused computation is removed.
+
+FiLM (film.py) sits in every block between the attention and the MLP sub-blocks when a prompt
+condition is given.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Literal
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from vla_jax.models.film import FiLM
+from vla_jax.models.lora import Dense, LoRAConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class ViTConfig:
+    width: int
+    depth: int
+    heads: int
+    mlp_dim: int
+    patch: int
+    image_size: int
+    class_token: bool
+    registers: int
+    layer_scale: bool
+    activation: Literal["gelu", "gelu_tanh"]
+    feature_block: int = -2  # python index into the blocks; -2 = OpenVLA's second-to-last
+    norm_eps: float = 1e-6
+
+    def __post_init__(self):
+        if self.image_size % self.patch:
+            raise ValueError(f"ViTConfig: image_size {self.image_size} is not a multiple of patch {self.patch}")
+        if self.width % self.heads:
+            raise ValueError(f"ViTConfig: width {self.width} is not divisible by heads {self.heads}")
+        if not -self.depth <= self.feature_block < self.depth:
+            raise ValueError(f"ViTConfig: feature_block {self.feature_block} outside depth {self.depth}")
+
+    @property
+    def num_patches(self) -> int:
+        return (self.image_size // self.patch) ** 2
+
+    @property
+    def num_prefix_tokens(self) -> int:
+        return int(self.class_token) + self.registers
+
+
+def layer_norm(x: jax.Array, eps: float, name: str) -> jax.Array:
+    """LayerNorm computed in float32 whatever the activation dtype."""
+    return nn.LayerNorm(epsilon=eps, dtype=jnp.float32, name=name)(x.astype(jnp.float32)).astype(x.dtype)
+
+
+class LayerScale(nn.Module):
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        gamma = self.param("gamma", nn.initializers.constant(1e-5), (x.shape[-1],), jnp.float32)
+        return x * gamma.astype(x.dtype)
+
+
+class ViTBlock(nn.Module):
+    config: ViTConfig
+    lora: LoRAConfig
+    use_film: bool
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, x: jax.Array, condition: jax.Array | None) -> jax.Array:
+        cfg = self.config
+        b, t, d = x.shape
+        h = layer_norm(x, cfg.norm_eps, "norm1")
+        qkv = Dense(3 * d, self.lora, dtype=self.dtype, name="qkv")(h)
+        q, k, v = jnp.split(qkv.reshape(b, t, 3, cfg.heads, d // cfg.heads), 3, axis=2)
+        attended = jax.nn.dot_product_attention(q[:, :, 0], k[:, :, 0], v[:, :, 0])
+        h = Dense(d, self.lora, dtype=self.dtype, name="proj")(attended.reshape(b, t, d))
+        if cfg.layer_scale:
+            h = LayerScale(name="ls1")(h)
+        x = x + h
+        if self.use_film:
+            x = FiLM(dtype=self.dtype, name="film")(x, condition)
+        h = layer_norm(x, cfg.norm_eps, "norm2")
+        h = Dense(cfg.mlp_dim, self.lora, dtype=self.dtype, name="fc1")(h)
+        h = jax.nn.gelu(h, approximate=cfg.activation == "gelu_tanh")
+        h = Dense(d, self.lora, dtype=self.dtype, name="fc2")(h)
+        if cfg.layer_scale:
+            h = LayerScale(name="ls2")(h)
+        return x + h
+
+
+class ViT(nn.Module):
+    """[B, R, R, 3] normalised pixels (+ optional [B, C] FiLM condition) -> [B, P, D] patch features."""
+
+    config: ViTConfig
+    lora: LoRAConfig
+    use_film: bool = False
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, pixels: jax.Array, condition: jax.Array | None = None) -> jax.Array:
+        cfg = self.config
+        if pixels.shape[1:] != (cfg.image_size, cfg.image_size, 3):
+            raise ValueError(f"ViT: pixels of shape {pixels.shape}, expected [B, {cfg.image_size}, {cfg.image_size}, 3]")
+        if self.use_film and condition is None:
+            raise ValueError("ViT: use_film is on but no prompt condition was given")
+        # A convolution, not a LoRA Dense: PEFT's "all-linear" adapters leave the patch embedding alone.
+        x = nn.Conv(cfg.width, (cfg.patch, cfg.patch), strides=(cfg.patch, cfg.patch), padding="VALID",
+                    dtype=self.dtype, name="patch_embed")(pixels.astype(self.dtype))
+        b = x.shape[0]
+        x = x.reshape(b, cfg.num_patches, cfg.width)
+        pos = self.param("pos_embed", nn.initializers.normal(0.02), (1, cfg.num_patches, cfg.width), jnp.float32)
+        x = x + pos.astype(self.dtype)
+        prefix = []
+        if cfg.class_token:
+            cls = self.param("cls_token", nn.initializers.normal(1e-6), (1, 1, cfg.width), jnp.float32)
+            prefix.append(jnp.broadcast_to(cls.astype(self.dtype), (b, 1, cfg.width)))
+        if cfg.registers:
+            reg = self.param("reg_token", nn.initializers.normal(1e-6), (1, cfg.registers, cfg.width), jnp.float32)
+            prefix.append(jnp.broadcast_to(reg.astype(self.dtype), (b, cfg.registers, cfg.width)))
+        x = jnp.concatenate(prefix + [x], axis=1)
+        feature_index = cfg.feature_block % cfg.depth
+        features = None
+        for i in range(cfg.depth):
+            x = ViTBlock(cfg, self.lora, self.use_film, self.dtype, name=f"blocks_{i}")(x, condition)
+            if i == feature_index:
+                features = x
+        return features[:, cfg.num_prefix_tokens:]

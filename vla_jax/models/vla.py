@@ -1,0 +1,191 @@
+"""The VLA: SigLIP + DINOv2 (with FiLM) -> projector -> LLaMA with OFT parallel decoding -> heads.
+
+Array letters: B batch, N images, R image side, P patches per image, L prompt length, H proprio
+history, K action chunk, A action dim, T sequence length, D LLM width.
+
+The LLM sequence (OFT parallel decoding, one forward pass):
+    [BOS] [P patches of image 1] ... [P patches of image N] [proprio] [L prompt] [K * A action]
+The action tokens' input embeddings are zero. The prefix is causal; the action block attends to
+the whole prefix and to itself; nothing in the prefix sees an action token; prompt padding is
+masked out as a key. Positions count only real tokens, so padding never shifts a rotary phase
+and a prompt means the same whatever the batch's padded length. The prompt `tokens` carry no BOS:
+the model adds `config.bos_id` itself.
+
+Proprio normalisation lives in the config (`proprio_norm`, built from the dataset's q01/q99 by
+`ProprioNorm.from_stats`): the batch carries raw proprio, as docs/ARCHITECTURE.md says, and a
+checkpoint's config then holds exactly the statistics the model was trained with. History slots
+marked by `proprio_pad` already repeat the episode's first frame (the loader pads that way), so
+the model uses them as they are.
+
+`train` and `rng` are part of the model contract; no layer of this model is stochastic (OFT
+trains LoRA without dropout), so neither changes the output.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Mapping
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vla_jax.models.film import prompt_condition
+from vla_jax.models.heads import ActionHead, HandHead
+from vla_jax.models.llama import Llama, LlamaConfig
+from vla_jax.models.lora import LoRAConfig
+from vla_jax.models.projector import ProprioProjector, VisionProjector
+from vla_jax.models.vit import ViT, ViTConfig
+
+PROPRIO_DIM = 23
+
+
+@dataclasses.dataclass(frozen=True)
+class ProprioNorm:
+    """OpenVLA's BOUNDS_Q99 normaliser: x -> clip(2 (x - q01) / (q99 - q01) - 1, -1, 1), per dimension."""
+
+    q01: tuple[float, ...]
+    q99: tuple[float, ...]
+
+    @classmethod
+    def from_stats(cls, proprio_stats: Any) -> "ProprioNorm":
+        """From the dataset's "proprio" statistics: a mapping or a NormStats with q01 and q99."""
+        def field(name):
+            value = proprio_stats[name] if isinstance(proprio_stats, Mapping) else getattr(proprio_stats, name)
+            value = np.asarray(value, np.float64).reshape(-1)
+            if value.shape != (PROPRIO_DIM,):
+                raise ValueError(f"ProprioNorm.from_stats: proprio {name} has shape {value.shape}, expected ({PROPRIO_DIM},)")
+            return tuple(float(v) for v in value)
+        return cls(field("q01"), field("q99"))
+
+    def __call__(self, proprio: jax.Array) -> jax.Array:
+        low, high = jnp.asarray(self.q01, jnp.float32), jnp.asarray(self.q99, jnp.float32)
+        scaled = 2.0 * (proprio.astype(jnp.float32) - low) / jnp.maximum(high - low, 1e-8) - 1.0
+        return jnp.clip(scaled, -1.0, 1.0)
+
+
+IDENTITY_PROPRIO_NORM = ProprioNorm((-1.0,) * PROPRIO_DIM, (1.0,) * PROPRIO_DIM)
+
+
+@dataclasses.dataclass(frozen=True)
+class VLAConfig:
+    siglip: ViTConfig
+    dino: ViTConfig
+    llm: LlamaConfig
+    lora: LoRAConfig = LoRAConfig()
+    film: bool = True
+    chunk: int = 16  # K
+    action_dim: int = 10  # A: 6 + k compact, or 23 raw
+    proprio_history: int = 2  # H
+    proprio_norm: ProprioNorm = IDENTITY_PROPRIO_NORM
+    head_hidden: int = 1024
+    bos_id: int = 1
+    dtype: str = "float32"  # activation dtype; norms and softmax run in float32 regardless
+
+    def __post_init__(self):
+        if self.siglip.image_size != self.dino.image_size or self.siglip.num_patches != self.dino.num_patches:
+            raise ValueError("VLAConfig: siglip and dino must see the same image size and patch grid, got "
+                             f"{self.siglip.image_size}/{self.siglip.patch} and {self.dino.image_size}/{self.dino.patch}")
+
+    @property
+    def image_size(self) -> int:
+        return self.siglip.image_size
+
+    @property
+    def num_action_tokens(self) -> int:
+        return self.chunk * self.action_dim
+
+    def sequence_length(self, num_images: int, prompt_length: int) -> int:
+        return 1 + num_images * self.siglip.num_patches + 1 + prompt_length + self.num_action_tokens
+
+
+def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_tokens: int) -> tuple[jax.Array, jax.Array]:
+    """Positions [B, T] and the boolean attention mask [B, 1, T, T] (query, key) of the VLA sequence.
+
+    `prefix_length` counts the tokens before the prompt (BOS, patches, proprio), all real.
+    """
+    b = token_mask.shape[0]
+    valid = jnp.concatenate([jnp.ones((b, prefix_length), bool), token_mask.astype(bool),
+                             jnp.ones((b, num_action_tokens), bool)], axis=1)
+    t = valid.shape[1]
+    positions = jnp.cumsum(valid, axis=1) - 1
+    index = jnp.arange(t)
+    is_action = index >= t - num_action_tokens
+    sees = (index[None, :] <= index[:, None]) | is_action[:, None]
+    return positions, (sees[None] & valid[:, None, :])[:, None]
+
+
+class VLA(nn.Module):
+    config: VLAConfig
+
+    @nn.compact
+    def __call__(self, batch: Mapping[str, jax.Array], hand_head: bool):
+        cfg = self.config
+        dtype = jnp.dtype(cfg.dtype)
+        b, n = batch["pixels_siglip"].shape[:2]
+        p = cfg.siglip.num_patches
+        llm = Llama(cfg.llm, cfg.lora, dtype=dtype, name="llm")
+        prompt = llm.embed(batch["tokens"])
+        condition = None
+        if cfg.film:
+            condition = jnp.repeat(prompt_condition(prompt, batch["token_mask"]), n, axis=0)
+
+        def encode(key, vit_config, name):
+            pixels = batch[key].reshape((b * n,) + batch[key].shape[2:])
+            return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
+
+        siglip = encode("pixels_siglip", cfg.siglip, "siglip")
+        dino = encode("pixels_dino", cfg.dino, "dino")
+        # OpenVLA fuses DINOv2 first, then SigLIP, along channels.
+        fused = jnp.concatenate([dino, siglip], axis=-1)
+        patches = VisionProjector(cfg.llm.width, cfg.lora, dtype=dtype, name="projector")(fused).reshape(b, n * p, -1)
+        proprio = ProprioProjector(cfg.llm.width, dtype=dtype, name="proprio_projector")(cfg.proprio_norm(batch["proprio"]))
+        bos = llm.embed(jnp.full((b, 1), cfg.bos_id, jnp.int32))
+        actions_in = jnp.zeros((b, cfg.num_action_tokens, cfg.llm.width), dtype)
+        sequence = jnp.concatenate([bos, patches, proprio.astype(dtype), prompt, actions_in], axis=1)
+        positions, mask = attention_layout(batch["token_mask"], 1 + n * p + 1, cfg.num_action_tokens)
+        hidden = llm(sequence, positions, mask)
+        action_hidden = hidden[:, -cfg.num_action_tokens:]
+        outputs = {"actions": ActionHead(cfg.chunk, cfg.action_dim, cfg.head_hidden, dtype=dtype, name="action_head")(action_hidden)}
+        aux = {
+            "siglip/patches": siglip.reshape(b, n, p, -1),
+            "dino/patches": dino.reshape(b, n, p, -1),
+            "projector/patches": patches,
+            "llm/hidden": hidden,
+            "llm/action_hidden": action_hidden,
+        }
+        if hand_head:
+            camera_hidden = jnp.mean(hidden[:, 1:1 + n * p].reshape(b, n, p, -1).astype(jnp.float32), axis=2)
+            keypoints, target_logits = HandHead(cfg.head_hidden, dtype=dtype, name="hand_head")(
+                camera_hidden.astype(dtype), action_hidden)
+            outputs |= {"hand_keypoints": keypoints, "target_logits": target_logits}
+        return outputs, aux
+
+
+def example_batch(config: VLAConfig, batch_size: int = 1, num_images: int = 1, prompt_length: int = 4) -> dict:
+    """A zero-valued model batch of the given shapes (for init, shape checks and benchmarks)."""
+    r, h = config.image_size, config.proprio_history
+    pixels = np.zeros((batch_size, num_images, r, r, 3), np.float32)
+    return {
+        "pixels_siglip": pixels, "pixels_dino": pixels,
+        "tokens": np.zeros((batch_size, prompt_length), np.int32),
+        "token_mask": np.ones((batch_size, prompt_length), bool),
+        "proprio": np.zeros((batch_size, h, PROPRIO_DIM), np.float32),
+        "proprio_pad": np.zeros((batch_size, h), bool),
+    }
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def init(rng: jax.Array, config: VLAConfig) -> dict:
+    """Parameters (float32) of a fresh model; LoRA B and FiLM projections start at zero."""
+    return VLA(config).init(rng, example_batch(config), hand_head=True)["params"]
+
+
+def apply(params: dict, batch: Mapping[str, jax.Array], config: VLAConfig, *, train: bool,
+          rng: jax.Array | None = None, hand_head: bool = True) -> tuple[dict, dict]:
+    """(outputs, aux): outputs "actions" [B, K, A], and unless hand_head=False "hand_keypoints"
+    [B, N, 21, 2] and "target_logits" [B, 2]; aux the named intermediates (module docstring)."""
+    del train, rng  # no stochastic layer; see the module docstring
+    return VLA(config).apply({"params": params}, batch, hand_head=hand_head)
