@@ -1,0 +1,91 @@
+"""Results tables (mean ± std over seeds, baselines, extra metric columns) and the figures."""
+
+import csv
+import json
+import os
+
+import numpy as np
+import pytest
+
+from vla_jax.experiment import figures
+from vla_jax.experiment.results import (
+    collect_runs, run_dir, save_baselines, summarize, write_evaluation, write_results,
+)
+from vla_jax.train.logging import RunLogger, read_metrics
+
+
+def _fake_experiment(tmp_path):
+    exp = str(tmp_path / "exp")
+    values = {"full": [0.010, 0.014], "+film": [0.020, 0.024]}
+    for arm, errors in values.items():
+        for seed, err in enumerate(errors):
+            write_evaluation(run_dir(exp, arm, seed), "offline",
+                             {"position_error": err, "target_accuracy": 0.5 + seed * 0.1})
+    save_baselines(exp, {"zero delta": {"position_error": 0.05}, "mean action": {"position_error": 0.04}})
+    return exp
+
+
+def test_mean_and_sample_std_over_seeds(tmp_path):
+    exp = _fake_experiment(tmp_path)
+    summary = summarize(collect_runs(exp, ["full", "+film"]))
+    assert summary["full"]["position_error"].mean == pytest.approx(0.012)
+    assert summary["full"]["position_error"].std == pytest.approx(np.std([0.010, 0.014], ddof=1))
+    assert summary["+film"]["target_accuracy"].n == 2
+
+
+def test_results_md_and_csv(tmp_path):
+    exp = _fake_experiment(tmp_path)
+    write_results(exp, "exp", "a test", ["full", "+film"])
+    md = open(os.path.join(exp, "results.md")).read()
+    assert "| full | 2 | 0.0120 ± 0.0028 |" in md
+    assert "| baseline: zero delta | – | 0.0500 |" in md
+    assert "target_accuracy ↑" in md and "position_error (m) ↓" in md
+    # Against the better baseline (0.04): 0.012 / 0.04 = 30 %, 0.022 / 0.04 = 55 %.
+    assert "| full | 30 % |" in md and "| +film | 55 % |" in md
+    rows = list(csv.DictReader(open(os.path.join(exp, "results.csv"))))
+    assert [r["run"] for r in rows] == ["full", "+film", "zero delta", "mean action"]
+    assert float(rows[0]["position_error_mean"]) == pytest.approx(0.012)
+
+
+def test_a_later_evaluation_adds_columns(tmp_path):
+    """The closed-loop evaluation drops one more JSON per run; the table grows a column."""
+    exp = _fake_experiment(tmp_path)
+    for arm in ("full", "+film"):
+        for seed in (0, 1):
+            write_evaluation(run_dir(exp, arm, seed), "closed_loop", {"success_rate": 0.25 * (seed + 1)})
+    write_results(exp, "exp", "a test", ["full", "+film"])
+    md = open(os.path.join(exp, "results.md")).read()
+    assert "success_rate ↑" in md and "0.3750 ± 0.1768" in md
+
+
+def test_bad_evaluation_file_is_named(tmp_path):
+    exp = str(tmp_path / "exp")
+    path = write_evaluation(run_dir(exp, "full", 0), "offline", {"x": 1.0})
+    open(path, "w").write("[1, 2]")
+    with pytest.raises(ValueError, match="offline.json: expected a JSON object"):
+        collect_runs(exp, ["full"])
+
+
+def test_figures_are_pngs(tmp_path):
+    runs = {}
+    for arm in ("full", "+film"):
+        runs[arm] = []
+        for seed in range(2):
+            logger = RunLogger(tmp_path / arm / str(seed), total_steps=5)
+            for step in range(1, 6):
+                logger.log(step, "train", {"loss": 1.0 / step + seed, "aux_loss": 0.5 / step})
+            logger.close()
+            runs[arm].append(read_metrics(tmp_path / arm / str(seed), "train"))
+    exp = _fake_experiment(tmp_path)
+    summary = summarize(collect_runs(exp, ["full", "+film"]))
+    paths = [
+        figures.plot_curves(runs, ["loss", "aux_loss"], str(tmp_path / "f" / "curves.png"), "t"),
+        figures.plot_ablation_bars(summary, json.load(open(os.path.join(exp, "baselines.json"))),
+                                   ["position_error", "target_accuracy"], str(tmp_path / "f" / "bars.png"), "t"),
+        figures.plot_pca_curve([0.6, 0.3, 0.07, 0.03], str(tmp_path / "f" / "pca.png")),
+        figures.plot_position_distributions(np.random.default_rng(0).normal(size=(100, 3)),
+                                            np.random.default_rng(1).normal(size=(100, 3)),
+                                            str(tmp_path / "f" / "dist.png")),
+    ]
+    for path in paths:
+        assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
