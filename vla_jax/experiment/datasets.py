@@ -22,7 +22,6 @@ from vla_jax.data.build import build_dataset
 from vla_jax.data.postprocess import postprocess
 from vla_jax.data.stats import STATS_FILE
 from vla_jax.experiment.config import DataConfig
-from vla_jax.sim.generate import main as generate_main
 
 
 def dataset_name(task: str, collaborators: tuple[str, ...], episodes: int, seed: int) -> str:
@@ -44,6 +43,9 @@ def ensure_dataset(
             f"{final}: exists but holds no {STATS_FILE}; it is not a finished dataset (remove it "
             "to regenerate)"
         )
+    # Imported here: a cached dataset needs no simulator (nor MuJoCo).
+    from vla_jax.sim.generate import main as generate_main
+
     root.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(dir=root, prefix=f".{final.name}.tmp-"))
     try:

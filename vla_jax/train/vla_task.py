@@ -23,7 +23,7 @@ from vla_jax.experiment.datasets import heldout_datasets, training_dataset
 from vla_jax.experiment.results import BASELINES_FILE, save_baselines, write_evaluation
 from vla_jax.models import vla
 from vla_jax.models.trainable import trainable_mask
-from vla_jax.train.evaluate import OfflineEvaluator, evaluation_loaders
+from vla_jax.train.evaluate import OfflineEvaluator
 from vla_jax.train.objective import composite_loss
 from vla_jax.train.step import DataParallel
 from vla_jax.train.trainer import Task, TrainResult, train
@@ -65,6 +65,15 @@ def loader_config(config: RunConfig, batch_size: int, split: str, shuffle: bool,
 def model_config(config: RunConfig, stats: dict) -> vla.VLAConfig:
     """The run's model config with the dataset's proprio normaliser (kept in every checkpoint)."""
     return dataclasses.replace(config.model, proprio_norm=vla.ProprioNorm.from_stats(stats["proprio"]))
+
+
+def evaluation_loaders(config: RunConfig, dataset_dir, heldout: dict, stats: dict) -> dict[str, Loader]:
+    """"val": the training collaborators' validation split; "val_<C>": every frame of a held-out
+    collaborator's dataset (all unseen in training; its "train" split is the larger part)."""
+    def make(directory, split):
+        return Loader(directory, loader_config(config, config.eval.batch_size, split, True, 0), stats=stats)
+
+    return {"val": make(dataset_dir, "val"), **{f"val_{c}": make(d, "train") for c, d in heldout.items()}}
 
 
 def build_task(config: RunConfig, dataset_dir, evaluator: OfflineEvaluator | None) -> tuple[Task, RunConfig]:
