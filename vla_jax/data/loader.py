@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -106,6 +107,7 @@ class Loader:
         self._frame_step = np.concatenate([np.arange(n) for n in lengths])
         self.state = LoaderState(seed=config.seed)
         self._permutations: dict[int, np.ndarray] = {}
+        self._permutations_lock = threading.Lock()  # worker threads share the cache
 
     @property
     def num_frames(self) -> int:
@@ -116,40 +118,54 @@ class Loader:
         return -(-self.num_frames // self.config.batch_size)
 
     def _permutation(self, epoch: int) -> np.ndarray:
-        if epoch not in self._permutations:
-            if len(self._permutations) > 4:
-                self._permutations.pop(min(self._permutations))
-            self._permutations[epoch] = (np.random.default_rng([self.config.seed, epoch]).permutation(self.num_frames)
-                                         if self.config.shuffle else np.arange(self.num_frames))
-        return self._permutations[epoch]
+        with self._permutations_lock:
+            if epoch not in self._permutations:
+                if len(self._permutations) > 4:
+                    self._permutations.pop(min(self._permutations))
+                self._permutations[epoch] = (np.random.default_rng([self.config.seed, epoch]).permutation(self.num_frames)
+                                             if self.config.shuffle else np.arange(self.num_frames))
+            return self._permutations[epoch]
+
+    def _empty_batch(self, size: int) -> dict[str, np.ndarray]:
+        cfg, n, r = self.config, len(self.config.cameras), self.config.image_size
+        shapes = {"pixels_siglip": ((n, r, r, 3), np.float32), "pixels_dino": ((n, r, r, 3), np.float32),
+                  "tokens": ((cfg.max_prompt_len,), np.int32), "token_mask": ((cfg.max_prompt_len,), np.bool_),
+                  "proprio": ((cfg.history, 23), np.float32), "proprio_pad": ((cfg.history,), np.bool_),
+                  "state": ((23,), np.float32), "raw_actions": ((cfg.chunk, 23), np.float32),
+                  "action_mask": ((cfg.chunk,), np.bool_), "keypoints": ((n, 21, 2), np.float32),
+                  "keypoints_visible": ((n,), np.bool_), "target_cube": ((), np.int32), "collaborator": ((), np.int32)}
+        return {k: np.empty((size, *shape), dtype) for k, (shape, dtype) in shapes.items()}
+
+    def _fill(self, batch: dict[str, np.ndarray], row: int, episode_index: int, t: int) -> None:
+        """Write one frame's model inputs and labels into row `row` of the batch (the processor)."""
+        cfg, ep = self.config, self.episodes[episode_index]
+        past, batch["proprio_pad"][row] = history_indices(t, cfg.history)
+        future, batch["action_mask"][row] = chunk_indices(t, cfg.chunk, len(ep))
+        images = [decode_jpeg(ep.images[c][t]) for c in cfg.cameras]
+        self.transform.images(images, out={k: batch[k][row] for k in ("pixels_siglip", "pixels_dino")})
+        prompt = self._prompts[ep.prompt]
+        batch["tokens"][row], batch["token_mask"][row] = prompt["tokens"], prompt["token_mask"]
+        batch["proprio"][row] = ep.state[past]
+        batch["state"][row] = ep.state[t]
+        batch["raw_actions"][row] = ep.action[future]
+        batch["keypoints"][row] = ep.keypoints[t, self._camera_axis]
+        batch["keypoints_visible"][row] = ep.keypoints_visible[t, self._camera_axis]
+        batch["target_cube"][row] = ep.target_cube
+        batch["collaborator"][row] = self._collaborator[episode_index]
 
     def sample(self, episode_index: int, t: int) -> dict[str, np.ndarray]:
-        """One frame's model inputs and labels (the processor)."""
-        cfg, ep = self.config, self.episodes[episode_index]
-        past, pad = history_indices(t, cfg.history)
-        future, mask = chunk_indices(t, cfg.chunk, len(ep))
-        images = [decode_jpeg(ep.images[c][t]) for c in cfg.cameras]
-        return {
-            **self.transform.images(images),
-            **self._prompts[ep.prompt],
-            "proprio": ep.state[past],
-            "proprio_pad": pad,
-            "state": ep.state[t],
-            "raw_actions": ep.action[future],
-            "action_mask": mask,
-            "keypoints": ep.keypoints[t, self._camera_axis],
-            "keypoints_visible": ep.keypoints_visible[t, self._camera_axis],
-            "target_cube": np.int32(ep.target_cube),
-            "collaborator": np.int32(self._collaborator[episode_index]),
-        }
+        """One frame's model inputs and labels, without a batch axis."""
+        batch = self._empty_batch(1)
+        self._fill(batch, 0, episode_index, t)
+        return {k: v[0] for k, v in batch.items()}
 
     def batch_at(self, position: int) -> dict[str, np.ndarray]:
         """The batch of the B frames starting at flat stream position `position` (the collator)."""
-        samples = []
-        for p in range(position, position + self.config.batch_size):
+        batch = self._empty_batch(self.config.batch_size)
+        for row, p in enumerate(range(position, position + self.config.batch_size)):
             frame = self._permutation(p // self.num_frames)[p % self.num_frames]
-            samples.append(self.sample(int(self._frame_episode[frame]), int(self._frame_step[frame])))
-        return {k: np.stack([s[k] for s in samples]) for k in samples[0]}
+            self._fill(batch, row, int(self._frame_episode[frame]), int(self._frame_step[frame]))
+        return batch
 
     def restore(self, state: LoaderState) -> None:
         if state.seed != self.config.seed:

@@ -33,15 +33,22 @@ class ResizeImage:
 
 @dataclasses.dataclass(frozen=True)
 class NormalizeImage:
-    """uint8 [..., 3] -> float32 [..., 3]: (x / 255 - mean) / std per channel."""
+    """uint8 [..., 3] -> float32 [..., 3]: (x / 255 - mean) / std per channel.
+
+    `out` (float32, the image's shape) receives the result in place: the loader writes straight
+    into its batch arrays, which is several times faster than building temporaries.
+    """
 
     mean: tuple[float, float, float]
     std: tuple[float, float, float]
 
-    def __call__(self, image: np.ndarray) -> np.ndarray:
+    def __call__(self, image: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         scale = np.float32(1.0 / 255.0) / np.asarray(self.std, np.float32)
         offset = np.asarray(self.mean, np.float32) / np.asarray(self.std, np.float32)
-        return image.astype(np.float32) * scale - offset
+        out = np.empty(image.shape, np.float32) if out is None else out
+        np.multiply(image, scale, out=out)
+        np.subtract(out, offset, out=out)
+        return out
 
 
 SIGLIP_NORMALIZE = NormalizeImage(SIGLIP_MEAN, SIGLIP_STD)
@@ -60,10 +67,13 @@ class ObservationTransform:
     max_prompt_len: int
     tokenizer: Tokenizer
 
-    def images(self, images) -> dict[str, np.ndarray]:
+    def images(self, images, out: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
+        """N uint8 images -> {"pixels_siglip", "pixels_dino"}: float32 [N, R, R, 3] (into `out` if given)."""
         resize = ResizeImage(self.image_size)
         resized = np.stack([resize(image) for image in images])  # uint8 [N, R, R, 3]
-        return {"pixels_siglip": SIGLIP_NORMALIZE(resized), "pixels_dino": DINO_NORMALIZE(resized)}
+        out = out or {}
+        return {"pixels_siglip": SIGLIP_NORMALIZE(resized, out.get("pixels_siglip")),
+                "pixels_dino": DINO_NORMALIZE(resized, out.get("pixels_dino"))}
 
     def prompt(self, prompt: str) -> dict[str, np.ndarray]:
         tokens, mask = tokenize(self.tokenizer, prompt, self.max_prompt_len)  # int32 [L], bool [L]
