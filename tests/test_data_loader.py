@@ -211,3 +211,35 @@ def test_normalisation_constants():
 def test_resize_of_a_constant_image_is_constant():
     image = np.full((48, 32, 3), 77, np.uint8)
     assert (ResizeImage(16)(image) == 77).all() and ResizeImage(64)(image).shape == (64, 64, 3)
+
+
+def test_chunk_pairs_closed_form():
+    from vla_jax.data.stats import chunk_pairs
+
+    action = np.arange(3)[:, None] * np.ones((1, 23))
+    state = 10 + action
+    raw, ref = chunk_pairs(action, state, chunk=2)
+    # (t, k): (0, 0), (0, 1), (1, 0), (1, 1), (2, 0); (2, 1) is past the end
+    np.testing.assert_array_equal(raw[:, 0], [0, 1, 1, 2, 2])
+    np.testing.assert_array_equal(ref[:, 0], [10, 10, 11, 11, 12])
+
+
+def test_stats_values_against_the_synthetic_motion(dataset):
+    path, stats = dataset
+    train = [read_trajectory(path / "trajectories" / f"{i}.h5") for i in stats["split"]["train"]]
+    # The synthetic rotation turns about z at 0.3 rad/s and commands lead the state by 0.1 s, so the
+    # compact rotation of chunk step k is (0, 0, 0.3 (0.1 k + 0.1)) exactly (slerp is exact here).
+    expected_rz, expected_dx = [], []
+    for traj in train:
+        for t in range(len(traj)):
+            for k in range(min(16, len(traj) - t)):
+                expected_rz.append(0.3 * (0.1 * k + 0.1))
+                expected_dx.append(traj.action[t + k, 0] - traj.state[t, 0])
+    compact = stats["compact_action"]
+    np.testing.assert_allclose(compact["mean"][5], np.mean(expected_rz), atol=1e-4)
+    np.testing.assert_allclose(compact["max"][5], max(expected_rz), atol=1e-4)
+    np.testing.assert_allclose(compact["mean"][3:5], [0, 0], atol=1e-5)
+    np.testing.assert_allclose(compact["mean"][0], np.mean(expected_dx), atol=1e-5)
+    # Joints 0.5 sin(t + j) span the two functions sin t, cos t: two components hold all variance.
+    ratio = np.asarray(stats["hand_pca"]["explained_variance_ratio"])
+    assert ratio[:2].sum() > 1 - 1e-5 and np.all(np.diff(ratio) <= 1e-7)
