@@ -243,3 +243,14 @@ def test_stats_values_against_the_synthetic_motion(dataset):
     # Joints 0.5 sin(t + j) span the two functions sin t, cos t: two components hold all variance.
     ratio = np.asarray(stats["hand_pca"]["explained_variance_ratio"])
     assert ratio[:2].sum() > 1 - 1e-5 and np.all(np.diff(ratio) <= 1e-7)
+
+
+def test_serving_transform_reproduces_the_training_sample(dataset):
+    path, _ = dataset
+    loader = Loader(path, SMALL)
+    ep, t = loader.episodes[2], 5
+    s = loader.sample(2, t)
+    images = [decode_jpeg(ep.images[c][t]) for c in SMALL.cameras]
+    served = loader.transform.batch([images], [ep.prompt], s["proprio"][None])
+    for key in ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio", "state"):
+        np.testing.assert_array_equal(served[key][0], s[key])

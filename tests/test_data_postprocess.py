@@ -149,3 +149,15 @@ def test_missing_camera_and_missing_landmarker(raw_dir, tmp_path):
         pp.process_recording(read_recording(path), pp.PostprocessConfig())
     with pytest.raises(FileNotFoundError, match="hand_landmarker.task"):
         pp.postprocess(raw_dir, tmp_path / "out", pp.PostprocessConfig(hand_landmarker=str(tmp_path / "none.task")))
+
+
+def test_module_entry_point_reports_an_empty_folder(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    (tmp_path / "empty").mkdir()
+    proc = subprocess.run([sys.executable, "-m", "vla_jax.data.postprocess", "--raw", str(tmp_path / "empty"),
+                           "--out", str(tmp_path / "out")], capture_output=True, text=True,
+                          cwd=str(Path(__file__).parents[1]))
+    assert proc.returncode == 1 and "empty input folder" in proc.stderr

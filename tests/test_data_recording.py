@@ -199,3 +199,13 @@ def test_jpeg_decoding_is_rgb():
     image[..., 0] = 250
     decoded = decode_jpeg(encode_jpeg(image))
     assert decoded[..., 0].min() > 240 and decoded[..., 2].max() < 10
+
+
+def test_recorder_rejects_bad_meta_and_use_outside_with(tmp_path):
+    meta = small_meta()
+    with pytest.raises(ValueError, match="target_cube"):
+        Recorder(tmp_path / "r.h5", RecordingMeta("pick", "p", 2, "A", meta.cameras))
+    with pytest.raises(ValueError, match="unknown camera"):
+        Recorder(tmp_path / "r.h5", RecordingMeta("pick", "p", 0, "A", (CameraSpec("side", 4, 4, 1., 1., 2., 2., np.eye(4)),)))
+    with pytest.raises(RuntimeError, match="outside"):
+        Recorder(tmp_path / "r.h5", meta).add_state(0.0, [0, 0, 0], [1, 0, 0, 0], np.zeros(16))

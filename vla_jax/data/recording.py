@@ -139,6 +139,10 @@ class Recorder:
         unknown = set(self._specs) - set(CAMERA_NAMES)
         if unknown:
             raise ValueError(f"{path}: unknown camera names {sorted(unknown)}; expected {CAMERA_NAMES}")
+        if len(self._specs) != len(meta.cameras):
+            raise ValueError(f"{path}: camera names repeat in RecordingMeta.cameras; expected each once")
+        if meta.target_cube not in (-1, 0, 1):
+            raise ValueError(f"{path}: target_cube {meta.target_cube}; expected 0 (red), 1 (blue) or -1 (unknown)")
         self._file: h5py.File | None = None
         self._buffers: dict[str, list] = {}
         self._last_flush = 0.0
@@ -181,14 +185,17 @@ class Recorder:
         self._last_flush = time.monotonic()
         return self
 
-    def _append(self, key: str, value) -> None:
+    def _require_open(self) -> None:
         if self._file is None:
             raise RuntimeError(f"{self.path}: Recorder used outside its `with` block")
+
+    def _append(self, key: str, value) -> None:
         self._buffers[key].append(value)
         if time.monotonic() - self._last_flush >= self.flush_every_s:
             self.flush()
 
     def add_frame(self, camera: str, t: float, image: np.ndarray, world_from_camera=None) -> None:
+        self._require_open()
         spec = self._specs.get(camera)
         if spec is None:
             raise ValueError(f"{self.path}: camera '{camera}' not declared in RecordingMeta.cameras")
@@ -208,16 +215,19 @@ class Recorder:
         self._append(f"{camera}/timestamps", float(t))
 
     def add_state(self, t: float, ee_pos, ee_quat, hand_joints) -> None:
+        self._require_open()
         self._buffers["state/ee_pos"].append(np.asarray(ee_pos, np.float64).reshape(3))
         self._buffers["state/ee_quat"].append(np.asarray(ee_quat, np.float64).reshape(4))
         self._buffers["state/hand_joints"].append(np.asarray(hand_joints, np.float64).reshape(NUM_HAND_JOINTS))
         self._append("state/timestamps", float(t))
 
     def add_action(self, t: float, action) -> None:
+        self._require_open()
         self._buffers["action/action"].append(np.asarray(action, np.float64).reshape(23))
         self._append("action/timestamps", float(t))
 
     def add_hand_keypoints(self, t: float, keypoints) -> None:
+        self._require_open()
         self._buffers["hand_keypoints/keypoints"].append(
             np.asarray(keypoints, np.float64).reshape(NUM_KEYPOINTS, 3))
         self._append("hand_keypoints/timestamps", float(t))

@@ -84,3 +84,8 @@ class ObservationTransform:
         if proprio.ndim != 2 or proprio.shape[1] != 23:
             raise ValueError(f"proprio: expected raw states [H, 23], got shape {proprio.shape}")
         return {**self.images(images), **self.prompt(prompt), "proprio": proprio, "state": proprio[-1]}
+
+    def batch(self, images, prompts, proprio) -> dict[str, np.ndarray]:
+        """W observations -> batched model inputs [W, ...]: images W x N uint8 images, W prompts, proprio [W, H, 23]."""
+        samples = [self(i, p, h) for i, p, h in zip(images, prompts, proprio, strict=True)]
+        return {k: np.stack([s[k] for s in samples]) for k in samples[0]}
