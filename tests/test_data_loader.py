@@ -254,3 +254,16 @@ def test_serving_transform_reproduces_the_training_sample(dataset):
     served = loader.transform.batch([images], [ep.prompt], s["proprio"][None])
     for key in ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio", "state"):
         np.testing.assert_array_equal(served[key][0], s[key])
+
+
+def test_build_fails_cleanly_on_a_corrupt_trajectory(dataset, tmp_path, capsys):
+    path, _ = dataset
+    processed = tmp_path / "processed"
+    (processed / "trajectories").mkdir(parents=True)
+    (processed / "trajectories" / "ep0.h5").write_bytes((path / "trajectories" / "ep0.h5").read_bytes())
+    (processed / "trajectories" / "bad.h5").write_bytes(b"garbage")
+    assert build_main(["--processed", str(processed)]) == 1
+    err = capsys.readouterr().err
+    assert str(processed / "trajectories" / "bad.h5") in err and "<file>" in err
+    assert sorted(p.name for p in processed.iterdir()) == ["trajectories"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["processed"]
