@@ -267,3 +267,10 @@ def test_build_fails_cleanly_on_a_corrupt_trajectory(dataset, tmp_path, capsys):
     assert str(processed / "trajectories" / "bad.h5") in err and "<file>" in err
     assert sorted(p.name for p in processed.iterdir()) == ["trajectories"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["processed"]
+
+
+def test_loader_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="chunk"):
+        LoaderConfig(chunk=0)
+    with pytest.raises(ValueError, match="split"):
+        LoaderConfig(split="test")

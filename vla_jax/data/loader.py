@@ -45,6 +45,15 @@ class LoaderConfig:
     shuffle: bool = True  # False: frames in dataset order (evaluation)
     tokenizer_dir: str | None = None  # a checkpoint folder with tokenizer.model; None: bytes
 
+    def __post_init__(self):
+        for name in ("batch_size", "history", "chunk", "image_size", "max_prompt_len"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"LoaderConfig.{name}: got {getattr(self, name)}; expected a positive integer")
+        if self.split not in ("train", "val"):
+            raise ValueError(f"LoaderConfig.split: got {self.split!r}; expected 'train' or 'val'")
+        if not self.cameras or len(set(self.cameras)) != len(self.cameras):
+            raise ValueError(f"LoaderConfig.cameras: got {self.cameras}; expected distinct names from {CAMERA_NAMES}")
+
 
 @dataclasses.dataclass(frozen=True)
 class LoaderState:

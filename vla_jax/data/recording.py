@@ -381,7 +381,10 @@ def read_recording(path) -> Recording:
         target = _read_attr(path, f.attrs, "target_cube", int)
         if target not in (-1, 0, 1):
             raise RecordingError(path, "target_cube", f"got {target}; expected 0 (red), 1 (blue) or -1 (unknown)")
-        extra = json.loads(_read_attr(path, f.attrs, "extra_json", str)) if "extra_json" in f.attrs else {}
+        try:
+            extra = json.loads(_read_attr(path, f.attrs, "extra_json", str)) if "extra_json" in f.attrs else {}
+        except json.JSONDecodeError as e:
+            raise RecordingError(path, "extra_json", f"not valid JSON ({e}); expected a JSON object") from e
         if "cameras" not in f or not len(f["cameras"]):
             raise RecordingError(path, "cameras", f"missing stream (expected one group per camera of {CAMERA_NAMES})")
         unknown = sorted(set(f["cameras"]) - set(CAMERA_NAMES))

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 
@@ -28,10 +28,10 @@ class Tokenizer(Protocol):
 class ByteTokenizer:
     """UTF-8 bytes shifted by 3: 0 pad, 1 BOS, 2 EOS, 3..258 the byte values."""
 
-    vocab_size: int = 259
-    bos_id: int = 1
-    eos_id: int = 2
-    offset: int = 3
+    vocab_size: ClassVar[int] = 259
+    bos_id: ClassVar[int] = 1
+    eos_id: ClassVar[int] = 2
+    offset: ClassVar[int] = 3
 
     def encode(self, text: str) -> list[int]:
         return [self.bos_id] + [b + self.offset for b in text.encode("utf-8")]
