@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from action_strategies import SETTINGS, raw_vectors, rotation_vectors, unit_quaternions
+from action_fixtures import SETTINGS, STATS, jit_decode, jit_encode, random_raw, raw_vectors, rotation_vectors, unit_quaternions
 from vla_jax.actions.codec import (
     PCA,
     ActionCodec,
@@ -24,8 +24,8 @@ from vla_jax.actions.codec import (
     pca_encode,
     raw_from_compact,
 )
-from vla_jax.actions.normalize import NormStats, unnormalize
-from vla_jax.actions.rotation import quat_mul, rotvec_to_quat
+from vla_jax.actions.normalize import unnormalize
+from vla_jax.actions.rotation import quat_mul
 
 C45 = np.cos(np.pi / 4)
 X90 = np.array([C45, C45, 0.0, 0.0], np.float32)
@@ -36,38 +36,6 @@ def assert_same_rotation(a, b, atol=1e-5):
     a, b = np.asarray(a), np.asarray(b)
     sign = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0, -1.0, 1.0)
     np.testing.assert_allclose(a, sign * b, atol=atol)
-
-
-def make_stats(n_frames=400, seed=0):
-    """A stats.json dict as the data pipeline writes it, from random-walk states and actions."""
-    rng = np.random.default_rng(seed)
-    quats = rng.normal(size=(n_frames, 4))
-    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
-    # Joints on a 3-D subspace plus small noise, so the PCA spectrum falls off like a real hand's.
-    joints = rng.normal(size=(n_frames, 3)) @ rng.normal(size=(3, 16)) + 0.01 * rng.normal(size=(n_frames, 16))
-    states = np.concatenate([rng.normal(size=(n_frames, 3)), quats, joints], axis=-1).astype(np.float32)
-    deltas = rng.normal(scale=0.05, size=(n_frames, 3)).astype(np.float32)
-    actions = np.array(states)
-    actions[:, 0:3] += deltas
-    actions[:, 3:7] = quat_mul(states[:, 3:7], rotvec_to_quat(jnp.asarray(0.1 * deltas)))
-    pca = fit_pca(actions[:, 7:])
-    compact = np.asarray(compact_actions(actions, states, pca))
-    return {
-        "version": 1,
-        "raw_action": NormStats.compute(actions).to_json(),
-        "compact_action": NormStats.compute(compact).to_json(),
-        "hand_pca": pca.to_json(),
-    }
-
-
-STATS = make_stats()
-
-
-def random_raw(rng, shape):
-    """Raw 23-D vectors: normal positions and joints, uniformly random unit quaternions."""
-    quats = rng.normal(size=(*shape, 4))
-    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
-    return np.concatenate([rng.normal(size=(*shape, 3)), quats, rng.normal(size=(*shape, 16))], -1).astype(np.float32)
 
 
 def test_position_delta_closed_form():
@@ -152,9 +120,9 @@ def test_codec_round_trip(kind, normalization, data):
     assert codec.dim == (22 if kind == "compact" else 23)
     state = data.draw(raw_vectors(batch=(2,)))
     raw = data.draw(raw_vectors(batch=(2, 3)))
-    encoded = codec.encode(raw, state)
+    encoded = jit_encode(codec, raw, state)
     assert encoded.shape == (2, 3, codec.dim)
-    decoded = np.asarray(codec.decode(encoded, state))
+    decoded = np.asarray(jit_decode(codec, encoded, state))
     np.testing.assert_allclose(decoded[..., 0:3], raw[..., 0:3], atol=1e-4)
     assert_same_rotation(decoded[..., 3:7], raw[..., 3:7], atol=1e-4)
     np.testing.assert_allclose(decoded[..., 7:], raw[..., 7:], atol=1e-4)
@@ -166,27 +134,27 @@ def test_compact_codec_with_four_components_is_exact_on_the_pca_subspace():
     rng = np.random.default_rng(2)
     state = random_raw(rng, (5,))
     compact = rng.normal(scale=0.1, size=(5, 16, 10)).astype(np.float32)
-    raw = np.asarray(raw_from_compact(compact, state[:, None, :], codec.pca))
-    np.testing.assert_allclose(compact_actions(raw, state[:, None, :], codec.pca), compact, atol=1e-4)
-    decoded = np.asarray(codec.decode(codec.encode(raw, state), state))
+    raw = np.asarray(jax.jit(raw_from_compact)(compact, state[:, None, :], codec.pca))
+    np.testing.assert_allclose(jax.jit(compact_actions)(raw, state[:, None, :], codec.pca), compact, atol=1e-4)
+    decoded = np.asarray(jit_decode(codec, jit_encode(codec, raw, state), state))
     np.testing.assert_allclose(decoded, raw, atol=1e-4)
 
 
 def test_identity_codec_renormalises_the_quaternion():
     codec = ActionCodec.from_stats(STATS, "identity")
     state = jnp.zeros(23).at[3].set(1.0)
-    actions = codec.encode(jnp.zeros((1, 23)).at[0, 3:7].set(jnp.array([0.0, 0.0, 3.0, 4.0])), state)
-    np.testing.assert_allclose(codec.decode(actions, state)[0, 3:7], [0.0, 0.0, 0.6, 0.8], atol=1e-5)
+    actions = jit_encode(codec, jnp.zeros((1, 23)).at[0, 3:7].set(jnp.array([0.0, 0.0, 3.0, 4.0])), state)
+    np.testing.assert_allclose(jit_decode(codec, actions, state)[0, 3:7], [0.0, 0.0, 0.6, 0.8], atol=1e-5)
 
 
 def test_codec_jits_vmaps_and_has_finite_gradients_at_zero_delta():
     codec = ActionCodec.from_stats(STATS, "compact", n_components=4)
     state = random_raw(np.random.default_rng(3), (4,))
     raw = np.repeat(state[:, None, :], 16, axis=1)  # every step equal to the state: zero deltas
-    encoded = codec.encode(raw, state)
+    encoded = jit_encode(codec, raw, state)
     np.testing.assert_allclose(unnormalize(encoded, codec.stats)[..., :6], 0.0, atol=1e-5)
-    np.testing.assert_allclose(jax.jit(lambda c, a, s: c.encode(a, s))(codec, raw, state), encoded, atol=1e-5)
-    np.testing.assert_allclose(jax.jit(jax.vmap(codec.decode))(encoded, state), codec.decode(encoded, state), atol=1e-5)
+    np.testing.assert_allclose(jax.jit(jax.vmap(codec.encode))(raw, state), encoded, atol=1e-5)
+    np.testing.assert_allclose(jax.jit(jax.vmap(codec.decode))(encoded, state), jit_decode(codec, encoded, state), atol=1e-5)
     for fn, x in [(lambda a: codec.decode(a, state), encoded), (lambda r: codec.encode(r, state), raw)]:
         grad = jax.jit(jax.grad(lambda x: jnp.sum(fn(x))))(jnp.asarray(x))
         assert np.all(np.isfinite(np.asarray(grad)))

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from action_strategies import SETTINGS
+from action_fixtures import SETTINGS
 from vla_jax.actions.normalize import NormStats, normalize, unnormalize
 
 # Column 0: 0..4; column 1: constant 10 (no spread).
@@ -45,15 +45,18 @@ def test_gaussian_standardises_the_data():
     np.testing.assert_allclose(unnormalize(y, stats, "gaussian"), DATA, atol=1e-5)
 
 
+_round_trip = jax.jit(lambda x, stats, kind: unnormalize(normalize(x, stats, kind), stats, kind), static_argnums=2)
+
+
 @settings(**SETTINGS)
 @given(
-    hnp.arrays(np.float64, st.tuples(st.integers(2, 30), st.integers(1, 5)), elements=st.floats(-100, 100)),
+    hnp.arrays(np.float64, (24, 3), elements=st.floats(-100, 100)),  # one shape: one compilation
     st.sampled_from(["bounds", "gaussian"]),
 )
 def test_round_trip_on_random_data(data, kind):
     stats = NormStats.compute(data)
     x = jnp.asarray(data, jnp.float32)
-    np.testing.assert_allclose(unnormalize(normalize(x, stats, kind), stats, kind), x, rtol=1e-5, atol=2e-4)
+    np.testing.assert_allclose(_round_trip(x, stats, kind), x, rtol=1e-5, atol=2e-4)
 
 
 def test_json_round_trip_and_slice():

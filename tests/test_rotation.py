@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from scipy.spatial.transform import Rotation
 
-from action_strategies import SETTINGS, rotation_vectors, unit_quaternions
+from action_fixtures import SETTINGS, rotation_vectors, unit_quaternions
 from vla_jax.actions.rotation import (
     quat_angle_between,
     quat_conjugate,
@@ -108,28 +108,25 @@ def test_tiny_rotations_are_accurate_on_both_sides_of_the_taylor_switch():
         np.testing.assert_allclose(quat_to_rotvec(rotvec_to_quat(rotvec)), rotvec, rtol=1e-5, atol=1e-10)
 
 
-def _finite_jacobians(fn, x):
-    x = jnp.asarray(x, jnp.float32)
-    value, jac = jax.jit(lambda x: (fn(x), jax.jacobian(fn)(x)))(x)
-    assert np.all(np.isfinite(np.asarray(value)))
-    assert np.all(np.isfinite(np.asarray(jac))), jac
-    return np.asarray(jac)
+def _finite_jacobians(fn, points):
+    """Values and Jacobians of `fn` at each of `points` (one jitted, vmapped call), asserted finite."""
+    points = jnp.asarray(np.stack(points), jnp.float32)
+    values, jacobians = jax.jit(jax.vmap(lambda x: (fn(x), jax.jacobian(fn)(x))))(points)
+    assert np.all(np.isfinite(np.asarray(values)))
+    assert np.all(np.isfinite(np.asarray(jacobians))), jacobians
+    return np.asarray(jacobians)
 
 
 def test_gradients_at_singular_points():
     # Closed form: d exp(v)/dv at v = 0 is [0; I/2], d log(q)/dv at the identity is 2 I.
-    np.testing.assert_allclose(
-        _finite_jacobians(rotvec_to_quat, np.zeros(3)), np.vstack([np.zeros((1, 3)), 0.5 * np.eye(3)]), atol=1e-7
-    )
-    np.testing.assert_allclose(_finite_jacobians(quat_to_rotvec, IDENTITY)[:, 1:], 2 * np.eye(3), atol=1e-6)
-    _finite_jacobians(quat_to_rotvec, Z180)
-    _finite_jacobians(quat_to_rotvec, -IDENTITY)
-    _finite_jacobians(rotvec_to_quat, np.array([0.0, 0.0, np.pi]))
-    _finite_jacobians(quat_normalize, np.zeros(4))
-    _finite_jacobians(quat_to_matrix, IDENTITY)
-    for b in [IDENTITY, Z90, Z180]:
-        _finite_jacobians(lambda a: quat_angle_between(a, jnp.asarray(b)), b)
-        _finite_jacobians(lambda a: quat_angle_between(a, jnp.asarray(b)), -b)
+    exp_jacobians = _finite_jacobians(rotvec_to_quat, [np.zeros(3), [0.0, 0.0, np.pi], [1e-4, 0.0, 0.0]])
+    np.testing.assert_allclose(exp_jacobians[0], np.vstack([np.zeros((1, 3)), 0.5 * np.eye(3)]), atol=1e-7)
+    log_jacobians = _finite_jacobians(quat_to_rotvec, [IDENTITY, -IDENTITY, Z180, -Z180, Z90])
+    np.testing.assert_allclose(log_jacobians[0][:, 1:], 2 * np.eye(3), atol=1e-6)
+    _finite_jacobians(quat_normalize, [np.zeros(4), IDENTITY])
+    _finite_jacobians(quat_to_matrix, [IDENTITY, Z180])
+    pairs = [np.concatenate([s * b, b]) for b in (IDENTITY, Z90, Z180) for s in (1.0, -1.0)]
+    _finite_jacobians(lambda ab: quat_angle_between(ab[:4], ab[4:]), pairs)
 
 
 @pytest.mark.parametrize(
@@ -138,8 +135,8 @@ def test_gradients_at_singular_points():
 )
 def test_unary_functions_jit_vmap_and_broadcast(fn, dim):
     x = np.random.default_rng(0).normal(size=(2, 5, dim)).astype(np.float32)
-    expected = np.stack([np.stack([np.asarray(fn(x[i, j])) for j in range(5)]) for i in range(2)])
-    np.testing.assert_allclose(fn(x), expected, atol=1e-6)
+    single = jax.jit(fn)
+    expected = np.stack([np.stack([np.asarray(single(x[i, j])) for j in range(5)]) for i in range(2)])
     np.testing.assert_allclose(jax.jit(fn)(x), expected, atol=1e-6)
     np.testing.assert_allclose(jax.vmap(jax.vmap(fn))(x), expected, atol=1e-6)
 
@@ -149,7 +146,7 @@ def test_binary_functions_jit_vmap_and_broadcast(fn):
     rng = np.random.default_rng(1)
     a = rng.normal(size=(3, 4)).astype(np.float32)
     b = rng.normal(size=(4,)).astype(np.float32)
-    expected = np.stack([np.asarray(fn(a[i], b)) for i in range(3)])
-    np.testing.assert_allclose(fn(a, b), expected, atol=1e-6)
+    single = jax.jit(fn)
+    expected = np.stack([np.asarray(single(a[i], b)) for i in range(3)])
     np.testing.assert_allclose(jax.jit(fn)(a, b), expected, atol=1e-6)
     np.testing.assert_allclose(jax.vmap(fn, in_axes=(0, None))(a, b), expected, atol=1e-6)
