@@ -211,3 +211,66 @@ def test_normalisation_constants():
 def test_resize_of_a_constant_image_is_constant():
     image = np.full((48, 32, 3), 77, np.uint8)
     assert (ResizeImage(16)(image) == 77).all() and ResizeImage(64)(image).shape == (64, 64, 3)
+
+
+def test_chunk_pairs_closed_form():
+    from vla_jax.data.stats import chunk_pairs
+
+    action = np.arange(3)[:, None] * np.ones((1, 23))
+    state = 10 + action
+    raw, ref = chunk_pairs(action, state, chunk=2)
+    # (t, k): (0, 0), (0, 1), (1, 0), (1, 1), (2, 0); (2, 1) is past the end
+    np.testing.assert_array_equal(raw[:, 0], [0, 1, 1, 2, 2])
+    np.testing.assert_array_equal(ref[:, 0], [10, 10, 11, 11, 12])
+
+
+def test_stats_values_against_the_synthetic_motion(dataset):
+    path, stats = dataset
+    train = [read_trajectory(path / "trajectories" / f"{i}.h5") for i in stats["split"]["train"]]
+    # The synthetic rotation turns about z at 0.3 rad/s and commands lead the state by 0.1 s, so the
+    # compact rotation of chunk step k is (0, 0, 0.3 (0.1 k + 0.1)) exactly (slerp is exact here).
+    expected_rz, expected_dx = [], []
+    for traj in train:
+        for t in range(len(traj)):
+            for k in range(min(16, len(traj) - t)):
+                expected_rz.append(0.3 * (0.1 * k + 0.1))
+                expected_dx.append(traj.action[t + k, 0] - traj.state[t, 0])
+    compact = stats["compact_action"]
+    np.testing.assert_allclose(compact["mean"][5], np.mean(expected_rz), atol=1e-4)
+    np.testing.assert_allclose(compact["max"][5], max(expected_rz), atol=1e-4)
+    np.testing.assert_allclose(compact["mean"][3:5], [0, 0], atol=1e-5)
+    np.testing.assert_allclose(compact["mean"][0], np.mean(expected_dx), atol=1e-5)
+    # Joints 0.5 sin(t + j) span the two functions sin t, cos t: two components hold all variance.
+    ratio = np.asarray(stats["hand_pca"]["explained_variance_ratio"])
+    assert ratio[:2].sum() > 1 - 1e-5 and np.all(np.diff(ratio) <= 1e-7)
+
+
+def test_serving_transform_reproduces_the_training_sample(dataset):
+    path, _ = dataset
+    loader = Loader(path, SMALL)
+    ep, t = loader.episodes[2], 5
+    s = loader.sample(2, t)
+    images = [decode_jpeg(ep.images[c][t]) for c in SMALL.cameras]
+    served = loader.transform.batch([images], [ep.prompt], s["proprio"][None])
+    for key in ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio", "state"):
+        np.testing.assert_array_equal(served[key][0], s[key])
+
+
+def test_build_fails_cleanly_on_a_corrupt_trajectory(dataset, tmp_path, capsys):
+    path, _ = dataset
+    processed = tmp_path / "processed"
+    (processed / "trajectories").mkdir(parents=True)
+    (processed / "trajectories" / "ep0.h5").write_bytes((path / "trajectories" / "ep0.h5").read_bytes())
+    (processed / "trajectories" / "bad.h5").write_bytes(b"garbage")
+    assert build_main(["--processed", str(processed)]) == 1
+    err = capsys.readouterr().err
+    assert str(processed / "trajectories" / "bad.h5") in err and "<file>" in err
+    assert sorted(p.name for p in processed.iterdir()) == ["trajectories"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["processed"]
+
+
+def test_loader_config_rejects_bad_values():
+    with pytest.raises(ValueError, match="chunk"):
+        LoaderConfig(chunk=0)
+    with pytest.raises(ValueError, match="split"):
+        LoaderConfig(split="test")
