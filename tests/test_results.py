@@ -20,16 +20,16 @@ def _fake_experiment(tmp_path):
     for arm, errors in values.items():
         for seed, err in enumerate(errors):
             write_evaluation(run_dir(exp, arm, seed), "offline",
-                             {"position_error": err, "target_accuracy": 0.5 + seed * 0.1})
-    save_baselines(exp, {"zero delta": {"position_error": 0.05}, "mean action": {"position_error": 0.04}})
+                             {"position_m": err, "target_accuracy": 0.5 + seed * 0.1})
+    save_baselines(exp, {"zero delta": {"position_m": 0.05}, "mean action": {"position_m": 0.04}})
     return exp
 
 
 def test_mean_and_sample_std_over_seeds(tmp_path):
     exp = _fake_experiment(tmp_path)
     summary = summarize(collect_runs(exp, ["full", "+film"]))
-    assert summary["full"]["position_error"].mean == pytest.approx(0.012)
-    assert summary["full"]["position_error"].std == pytest.approx(np.std([0.010, 0.014], ddof=1))
+    assert summary["full"]["position_m"].mean == pytest.approx(0.012)
+    assert summary["full"]["position_m"].std == pytest.approx(np.std([0.010, 0.014], ddof=1))
     assert summary["+film"]["target_accuracy"].n == 2
 
 
@@ -39,12 +39,12 @@ def test_results_md_and_csv(tmp_path):
     md = open(os.path.join(exp, "results.md")).read()
     assert "| full | 2 | 0.0120 ± 0.0028 |" in md
     assert "| baseline: zero delta | – | 0.0500 |" in md
-    assert "target_accuracy ↑" in md and "position_error (m) ↓" in md
+    assert "target_accuracy ↑" in md and "position_m ↓" in md
     # Against the better baseline (0.04): 0.012 / 0.04 = 30 %, 0.022 / 0.04 = 55 %.
     assert "| full | 30 % |" in md and "| +film | 55 % |" in md
     rows = list(csv.DictReader(open(os.path.join(exp, "results.csv"))))
     assert [r["run"] for r in rows] == ["full", "+film", "zero delta", "mean action"]
-    assert float(rows[0]["position_error_mean"]) == pytest.approx(0.012)
+    assert float(rows[0]["position_m_mean"]) == pytest.approx(0.012)
 
 
 def test_a_later_evaluation_adds_columns(tmp_path):
@@ -81,7 +81,7 @@ def test_figures_are_pngs(tmp_path):
     paths = [
         figures.plot_curves(runs, ["loss", "aux_loss"], str(tmp_path / "f" / "curves.png"), "t"),
         figures.plot_ablation_bars(summary, json.load(open(os.path.join(exp, "baselines.json"))),
-                                   ["position_error", "target_accuracy"], str(tmp_path / "f" / "bars.png"), "t"),
+                                   ["position_m", "target_accuracy"], str(tmp_path / "f" / "bars.png"), "t"),
         figures.plot_pca_curve([0.6, 0.3, 0.07, 0.03], str(tmp_path / "f" / "pca.png")),
         figures.plot_position_distributions(np.random.default_rng(0).normal(size=(100, 3)),
                                             np.random.default_rng(1).normal(size=(100, 3)),

@@ -56,7 +56,7 @@ class LossConfig:
     action: Literal["l1", "directional", "directional_literal"] = "l1"
     directional_r: float = 0.1
     aux_weight: float = 1.0  # 0 disables the hand head (the "-aux" arm)
-    target_loss: Literal["l2", "cross_entropy"] = "l2"
+    target_loss: Literal["l2", "ce"] = "l2"  # the target-cube term: L2 on softmax (paper) or cross-entropy
 
 
 @dataclasses.dataclass(frozen=True)

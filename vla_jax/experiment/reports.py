@@ -54,9 +54,12 @@ def training_report(experiment: Experiment, labels: Sequence[str], exp_dir: str)
         "Baselines: *zero delta* repeats the current state (no motion, hands still); *mean action* "
         "applies the training set's mean compact action (mean delta pose and mean PCA hand "
         "coefficients) to the current state. Errors are measured in the raw action space after "
-        "decoding (position in metres, rotation as the geodesic angle, hand joints in radians) "
-        "and in the compact space of the dataset's codec, so arms with and without "
-        "post-processing compare on the same footing.",
+        "decoding (`position_m` end-effector distance in metres, `rotation_rad` geodesic angle, "
+        "`joints_rad` mean absolute hand-joint error) and in the normalised compact space of the "
+        "dataset's codec (`compact_*`; `compact_pca_l1` on the PCA hand coordinates), so arms with "
+        "and without post-processing compare on the same footing. `aux_loss` is the hand-pose "
+        "auxiliary loss, `keypoint_error` the mean 2-D keypoint distance (normalised image "
+        "coordinates) and `target_accuracy` the target-cube accuracy of the hand head.",
     ]
     write_results(exp_dir, experiment.name, experiment.description, labels, notes,
                   [os.path.relpath(p, exp_dir) for p in paths])
@@ -70,7 +73,7 @@ def _overfitting_figure(experiment, labels, exp_dir, fig_dir) -> str:
         records = read_metrics(record.run_dir)
         for split in sorted({r["split"] for r in records if r["split"] != "train"}):
             curves.setdefault(split, []).append([r for r in records if r["split"] == split])
-    keys = _curve_keys(curves, ("aux_loss", "keypoint_error", "target_accuracy", "position_error"))
+    keys = _curve_keys(curves, ("aux_loss", "keypoint_error", "target_accuracy", "position_m"))
     return figures.plot_curves(curves, keys, os.path.join(fig_dir, "trainer_overfitting.png"),
                                f"{experiment.name}: evaluation during training, per collaborator",
                                log_scale=False)

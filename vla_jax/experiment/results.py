@@ -27,11 +27,10 @@ BASELINES_FILE = "baselines.json"
 
 # Display order of the offline metrics; any other metric follows alphabetically.
 METRIC_ORDER = (
-    "position_error", "rotation_error", "joint_error",
-    "compact_l1", "compact_l2", "pca_error",
+    "position_m", "rotation_rad", "joints_rad",
+    "compact_l1", "compact_l2", "compact_pca_l1",
     "aux_loss", "keypoint_error", "target_accuracy",
 )
-UNITS = {"position_error": "m", "rotation_error": "rad", "joint_error": "rad"}
 
 
 def higher_is_better(metric: str) -> bool:
@@ -118,8 +117,7 @@ def _fmt(value: float) -> str:
 
 
 def _header(metric: str) -> str:
-    unit = f" ({UNITS[metric]})" if metric in UNITS else ""
-    return f"{metric}{unit} {'↑' if higher_is_better(metric) else '↓'}"
+    return f"{metric} {'↑' if higher_is_better(metric) else '↓'}"
 
 
 def load_baselines(exp_dir: str) -> dict[str, dict[str, float]]:

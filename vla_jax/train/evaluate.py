@@ -2,8 +2,9 @@
 
 Every arm is scored in the same spaces whatever it was trained in: its normalised prediction is
 decoded by its own codec to raw actions `[B, K, 23]`, and the raw prediction is then measured
-(`vla_jax.metrics`) in the raw space (position error m, rotation geodesic rad, joint error rad)
-and, re-encoded by the dataset's compact codec, in the compact space (L1, L2, PCA-space error).
+(`vla_jax.metrics`) in the raw space (`position_m`, `rotation_rad`, `joints_rad`) and,
+re-encoded by the dataset's compact codec, in one compact space for every arm (`compact_l1`,
+`compact_l2`, `compact_pca_l1`; for the compact arms this is exactly the space they train in).
 Chunk steps past an episode's end are masked out. The baselines go through the very same
 measurement: "zero delta" predicts the current state for the whole chunk, "mean action" the
 training set's mean compact action applied to the current state.
@@ -19,11 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vla_jax import metrics as action_metrics
 from vla_jax.actions.codec import ActionCodec
-from vla_jax.actions.normalize import NormStats, normalize
+from vla_jax.actions.normalize import normalize
 from vla_jax.data.loader import Loader
 from vla_jax.experiment.config import RunConfig
+from vla_jax.metrics import compact_errors, raw_action_errors
 from vla_jax.models import vla
 from vla_jax.train.objective import composite_loss
 from vla_jax.train.step import AXIS, DataParallel, make_predict_step
@@ -77,10 +78,18 @@ class OfflineEvaluator:
         self._scored = make_predict_step(scored, parallel)
 
     def _action_sums(self, pred_raw, batch):
-        weights = batch["action_mask"].astype(jnp.float32) * batch["weight"][:, None]
-        per_step = action_metrics.action_errors(
-            pred_raw, batch["raw_actions"], batch["state"], self.reference)
-        return {name: (jnp.sum(value * weights), jnp.sum(weights)) for name, value in per_step.items()}
+        """Raw-space errors, and compact-space errors in the reference codec's space, as sums."""
+        mask = batch["action_mask"] & (batch["weight"][:, None] > 0)
+        count = jnp.sum(mask.astype(jnp.float32))
+        reference_pred = self.reference.encode(pred_raw, batch["state"])
+        reference_true = self.reference.encode(batch["raw_actions"], batch["state"])
+        errors = {
+            **raw_action_errors(pred_raw, batch["raw_actions"], mask),
+            **{f"compact_{k}": v for k, v in compact_errors(
+                reference_pred, reference_true, mask, self.reference.n_pca).items()},
+        }
+        # Masked means times their weight: sums over batches then divide exactly.
+        return {name: (value * count, count) for name, value in errors.items()}
 
     def _hand_sums(self, outputs, batch):
         visible = batch["keypoints_visible"].astype(jnp.float32) * batch["weight"][:, None]

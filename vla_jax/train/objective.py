@@ -25,11 +25,6 @@ from vla_jax.experiment.config import LossConfig
 POSITION, ROTATION, HAND = slice(0, 3), slice(3, 6), slice(6, None)
 
 
-def _masked_mean(values: jax.Array, mask: jax.Array) -> jax.Array:
-    weights = mask.astype(jnp.float32)
-    return jnp.sum(values * weights) / jnp.maximum(jnp.sum(weights), 1.0)
-
-
 def action_loss(pred: jax.Array, target: jax.Array, mask: jax.Array, config: LossConfig):
     """(loss, terms) of the normalised chunk prediction `[B, K, A]` against the encoded target."""
     pred = pred.astype(jnp.float32)
@@ -37,14 +32,8 @@ def action_loss(pred: jax.Array, target: jax.Array, mask: jax.Array, config: Los
         loss = losses.l1_loss(pred, target, mask)
         return loss, {"action_l1": loss}
     variant = "corrected" if config.action == "directional" else "literal"
-    position = _masked_mean(
-        losses.directional_loss(pred[..., POSITION], target[..., POSITION], r=config.directional_r, variant=variant),
-        mask,
-    )
-    rotation = _masked_mean(
-        losses.directional_loss(pred[..., ROTATION], target[..., ROTATION], r=config.directional_r, variant=variant),
-        mask,
-    )
+    position = losses.directional_loss(pred[..., POSITION], target[..., POSITION], config.directional_r, variant, mask)
+    rotation = losses.directional_loss(pred[..., ROTATION], target[..., ROTATION], config.directional_r, variant, mask)
     hand = losses.l1_loss(pred[..., HAND], target[..., HAND], mask)
     return position + rotation + hand, {
         "action_directional_position": position, "action_directional_rotation": rotation, "action_l1_hand": hand,
