@@ -24,6 +24,7 @@ from configs.sizes import SIZES  # noqa: E402
 from experiments.registry import EXPERIMENTS  # noqa: E402
 from vla_jax.config.overrides import ConfigError, expand_sweep, parse_assignments  # noqa: E402
 from vla_jax.experiment.runner import Launch, plan, run_experiment  # noqa: E402
+from vla_jax.train.step import initialize_multihost  # noqa: E402
 
 
 def parse_args(argv):
@@ -64,6 +65,7 @@ def main(argv=None) -> int:
             for label, config in runs:
                 print(f"{label} seed {config.seed}: {config}")
             return 0
+        initialize_multihost()
         print(f"results: {run_experiment(experiment, ARMS, SIZES, launch)}")
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)

@@ -15,6 +15,7 @@ gradient of the whole batch for a loss that is a mean over examples.
 
 from __future__ import annotations
 
+import os
 from typing import Any, Callable, Mapping
 
 import jax
@@ -30,6 +31,23 @@ AXIS = "data"
 Batch = Mapping[str, Any]
 # loss_fn(params, batch, rng) -> (scalar loss, {name: scalar}); the batch is one micro-batch.
 LossFn = Callable[[Params, Batch, jax.Array], tuple[jax.Array, dict[str, jax.Array]]]
+
+
+def initialize_multihost() -> None:
+    """Joins a multi-host run when the environment describes one; a no-op on a single host.
+
+    Set `JAX_COORDINATOR_ADDRESS=host:port` (process 0's address), `JAX_NUM_PROCESSES` and
+    `JAX_PROCESS_ID` on every host, then start the same command on each: the mesh then spans
+    every host's devices. (Under a cluster JAX auto-detects, e.g. SLURM, the last two may be
+    left out.)
+    """
+    if "JAX_COORDINATOR_ADDRESS" not in os.environ:
+        return
+    count, index = os.environ.get("JAX_NUM_PROCESSES"), os.environ.get("JAX_PROCESS_ID")
+    jax.distributed.initialize(
+        num_processes=int(count) if count is not None else None,
+        process_id=int(index) if index is not None else None,
+    )
 
 
 class DataParallel:

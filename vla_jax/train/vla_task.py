@@ -82,8 +82,10 @@ def build_task(config: RunConfig, dataset_dir, evaluator: OfflineEvaluator | Non
     codec = ActionCodec.from_stats(stats, config.actions.kind, config.actions.n_components,
                                    config.actions.normalization)
     model = model_config(config, stats)
+    # Each host loads its own slice of the global batch, from its own seeded frame stream.
     per_host = config.train.batch_size // jax.process_count()
-    loader = Loader(dataset_dir, loader_config(config, per_host, "train", True, config.seed), stats=stats)
+    seed = config.seed + 1000 * jax.process_index()
+    loader = Loader(dataset_dir, loader_config(config, per_host, "train", True, seed), stats=stats)
     if config.train.epochs > 0:
         steps = max(1, config.train.epochs * loader.num_frames // config.train.batch_size)
         config = dataclasses.replace(config, train=dataclasses.replace(config.train, steps=steps))
