@@ -110,7 +110,8 @@ def build_mjcf(identity_name: str = "A") -> str:
         for i, (kp, kv) in enumerate([(600, 60)] * 4 + [(250, 20)] * 3)
     )
     hand_act = "".join(
-        f'<position name="act_{name}" joint="{name}" kp="2.5" kv="0.05" ctrlrange="{lo} {hi}" forcerange="-3 3"/>'
+        f'<position name="act_{name}" joint="{name}" kp="2.5" kv="0.05" '
+        f'ctrlrange="{lo} {hi}" forcerange="-3 3"/>'
         for name, lo, hi in zip(hand.JOINT_NAMES, hand.JOINT_LOWER, hand.JOINT_UPPER)
     )
     cubes = "".join(
