@@ -129,9 +129,10 @@ class MujocoEngine:
         return states[..., self._time][..., 0]
 
 
-def make_engine(name: str, model: mujoco.MjModel):
+def make_engine(name: str, model: mujoco.MjModel, threads: int | None = None):
+    """``threads``: the C engine's rollout thread pool (default: all cores); MJX ignores it."""
     if name == "mjx":
         return MjxEngine(model)
     if name == "mujoco":
-        return MujocoEngine(model)
+        return MujocoEngine(model, threads)
     raise ValueError(f"engine: unknown engine {name!r}; expected 'mjx' or 'mujoco'")

@@ -64,11 +64,14 @@ def quat_mul(a, b):
 class Env:
     """One task with one collaborator identity on one engine ("mujoco" or "mjx")."""
 
-    def __init__(self, task: str = "pick", collaborator_name: str = "A", engine: str = "mujoco", control_hz: float = POLICY_HZ):
+    def __init__(
+        self, task: str = "pick", collaborator_name: str = "A", engine: str = "mujoco", control_hz: float = POLICY_HZ,
+        threads: int | None = None,
+    ):
         self.task = tasks.get_task(task)
         self.identity = collaborator.get_identity(collaborator_name)
         self.model = scene.build_model(collaborator_name)
-        self.engine = make_engine(engine, self.model)
+        self.engine = make_engine(engine, self.model, threads)
         self.control_dt = 1.0 / control_hz
         self.nstep = int(round(self.control_dt / scene.TIMESTEP))
         if abs(self.nstep * scene.TIMESTEP - self.control_dt) > 1e-9:
@@ -218,6 +221,9 @@ class Env:
 
 
 @functools.lru_cache(maxsize=None)
-def make_env(task: str = "pick", collaborator_name: str = "A", engine: str = "mujoco", control_hz: float = POLICY_HZ) -> Env:
+def make_env(
+    task: str = "pick", collaborator_name: str = "A", engine: str = "mujoco", control_hz: float = POLICY_HZ,
+    threads: int | None = None,
+) -> Env:
     """A cached environment (building and compiling one is seconds, more on MJX)."""
-    return Env(task, collaborator_name, engine, control_hz)
+    return Env(task, collaborator_name, engine, control_hz, threads)

@@ -4,8 +4,9 @@ and the grasp synergies the scripted teleoperator commands it with.
 Hand frame (the flange frame turned by ``HAND_MOUNT_YAW``): z is the approach direction (the palm
 faces +z), fingers extend along +x and curl toward +z, the thumb sits opposite at -x and curls
 toward +z too, so a closed hand squeezes an object between the finger pads and the thumb pad.
-Palm front face at z = 0.040; the tool centre point (kinematics.TCP_OFFSET) is the centre of a
-5 cm cube held 1 cm below the palm.
+Palm front face at z = 0.040; the tool centre point (kinematics.TCP_OFFSET) is the centre of a 5 cm
+cube held 3 cm below the palm: low enough for the pads to squeeze its faces, high enough that the
+fingertips clear the table when the hand closes around a cube standing on it.
 
 Joint order (the 16 hand entries of every raw state and action):
 ``thumb_rot, thumb_abd, thumb_mcp, thumb_ip``, then for index, middle, ring, little:

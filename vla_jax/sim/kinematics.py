@@ -36,7 +36,7 @@ PANDA_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 # own gripper is), so that at the ready posture the fingers point along world +x.
 HAND_MOUNT_YAW = -np.pi / 4
 # Tool centre point in the hand-mount frame: the centre of a grasped cube (see hand.py).
-TCP_OFFSET = np.array([0.0, 0.0, 0.075])
+TCP_OFFSET = np.array([0.0, 0.0, 0.095])
 
 
 def body_offset(a: float, d: float, alpha: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,9 +1,10 @@
 """Offscreen rendering of the four cameras with ``mujoco.Renderer``, and the cameras' pinhole
 parameters in the OpenCV convention the recordings use.
 
-Camera convention (recordings, labels, this module): OpenCV pinhole, x right, y down, z forward;
-pixel centres at integer coordinates, so a point at camera coordinates (x, y, z) lands at
-``u = fx x / z + cx``, ``v = fy y / z + cy`` with ``cx = W / 2 - 0.5``, ``cy = H / 2 - 0.5``.
+Camera convention (recordings, labels, this module; docs/DATA.md): OpenCV pinhole, x right, y
+down, z forward; pixel coordinates are continuous, column i covers u in [i, i + 1), so a point at
+camera coordinates (x, y, z) lands at ``u = fx x / z + cx``, ``v = fy y / z + cy`` with the
+principal point at the image centre ``cx = W / 2``, ``cy = H / 2`` (that is where OpenGL puts it).
 MuJoCo's camera frame looks down its -z with y up; ``world_from_camera = [R_mj diag(1, -1, -1) | p]``.
 MuJoCo's ``fovy`` is the vertical field of view and pixels are square: ``fx = fy = H / (2 tan(fovy / 2))``.
 
@@ -39,7 +40,7 @@ class Intrinsics:
 def intrinsics(model: mujoco.MjModel, camera: str, width: int, height: int) -> Intrinsics:
     fovy = np.deg2rad(model.cam(camera).fovy[0])
     focal = height / (2.0 * np.tan(fovy / 2.0))
-    return Intrinsics(width, height, focal, focal, width / 2.0 - 0.5, height / 2.0 - 0.5)
+    return Intrinsics(width, height, focal, focal, width / 2.0, height / 2.0)
 
 
 def world_from_camera(data: mujoco.MjData, camera: str) -> np.ndarray:
