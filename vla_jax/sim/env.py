@@ -93,7 +93,7 @@ class Env:
         if not self.engine.batched_in_python:
             return self._reset_mjx(rng, target)
         qpos, ctrl, info = self._initial(rng, target)
-        mocap_pos, mocap_quat = self._mocap_at(info, jnp.zeros(rng.shape[:1]))
+        mocap_pos, mocap_quat = self._mocap_at_jit(info, jnp.zeros(rng.shape[:1]))
         physics = self.engine.init(qpos, ctrl, mocap_pos, mocap_quat)
         if self.task.start_holding:
             physics = self.engine.zero_time(self.engine.advance(physics, ctrl, mocap_pos, mocap_quat, round(_SETTLE_S / scene.TIMESTEP)))

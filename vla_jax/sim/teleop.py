@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vla_jax.sim import hand, kinematics, scene
+from vla_jax.sim import collaborator, hand, kinematics, scene
 from vla_jax.sim.env import DOWN, HOLD_TCP, Env, quat_mul, yaw_quat
 
 LIFT_Z = 0.26  # tool height after lifting
@@ -85,16 +85,17 @@ def _pick_plan(params, time, t0):
     return pos, yaw_w, weights, t4
 
 
-def _pass_plan(params, obs, info, time, t0, start_pos):
+def _pass_plan(params, obs, info, time, t0, start_pos, palm_half_z):
     """Tool position and synergy weights of carrying the cube over the palm and releasing it."""
     speed = params["speed"]
     t_carry, t_lower, t_open, t_back = 2.0 / speed, 0.8 / speed, 0.5, 1.0 / speed
     # The operator watches the held cube and centres *it* (not the hand) over the palm; the
     # correction is the cube's offset in the hand, bounded so a lost cube cannot drag the hand.
     held = jnp.where(info["target"] == 0, obs["cube_pos"][0], obs["cube_pos"][1]) - obs["proprio"][:3]
-    held = jnp.where(jnp.linalg.norm(held) < 0.08, held, 0.0) * jnp.array([1.0, 1.0, 0.0])
+    held = jnp.where(jnp.linalg.norm(held) < 0.08, held, 0.0)
     palm = obs["palm_pos"] - jnp.where(time < t0 + t_carry + t_lower + t_open, held, 0.0)
-    release = palm + jnp.array([0.0, 0.0, 0.012 + 0.012 + scene.CUBE_HALF + 0.012])
+    # Release with the cube's bottom 8 mm above the palm's surface.
+    release = palm + jnp.array([0.0, 0.0, palm_half_z + scene.CUBE_HALF + 0.008])
     above = release + jnp.array([0.0, 0.0, 0.08])
     back = jnp.array([HOLD_TCP[0], palm[1] * 0.5, release[2] + 0.15])
     t1, t2, t3 = t0 + t_carry, t0 + t_carry + t_lower, t0 + t_carry + t_lower + t_open
@@ -111,15 +112,16 @@ def act(env: Env, params: dict, obs: dict, info: dict) -> jax.Array:
     time = obs["time"]
     t_start = params["gesture_seen"] + params["reaction"]
     yaw_w = 1.0
+    palm_half_z = float(collaborator.PALM_BOX_HALF[2] * env.identity.hand_scale)
     if env.task.gesture == "palm":
-        pos, weights = _pass_plan(params, obs, info, time, t_start, params["start_tcp"])
+        pos, weights = _pass_plan(params, obs, info, time, t_start, params["start_tcp"], palm_half_z)
     else:
         pos, yaw_w, weights, t_lifted = _pick_plan(params, time, t_start)
         if env.task.gesture == "point_then_palm":
             # The palm is offered after the lift; start once it is there and seen.
             t_pass = jnp.maximum(info["switch_time"] + env.identity.move_s + params["reaction"], t_lifted)
             lifted = jnp.array([params["grasp_pos"][0] - 0.04, params["grasp_pos"][1] * 0.8, LIFT_Z])
-            pass_pos, pass_weights = _pass_plan(params, obs, info, time, t_pass, lifted)
+            pass_pos, pass_weights = _pass_plan(params, obs, info, time, t_pass, lifted, palm_half_z)
             passing = time > t_pass
             pos = jnp.where(passing, pass_pos, pos)
             weights = jnp.where(passing, pass_weights, weights)
