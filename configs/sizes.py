@@ -13,6 +13,7 @@ SIZES: Registry[SizePreset] = Registry("size")
 
 SIZES.register("tiny", SizePreset("tiny", "tests: tiny model, a handful of steps", "tiny", {
     "data.episodes": 4,
+    "data.sim_image_size": 32,
     "data.heldout_episodes": 2,
     "data.chunk": 4,
     "data.cameras": ("front",),
@@ -30,6 +31,7 @@ SIZES.register("tiny", SizePreset("tiny", "tests: tiny model, a handful of steps
 
 SIZES.register("small", SizePreset("small", "default CPU experiments: from scratch, ~minutes per arm", "small", {
     "data.episodes": 40,
+    "data.sim_image_size": 64,
     "data.heldout_episodes": 10,
     "data.chunk": 16,
     "data.cameras": ("front", "top"),
@@ -51,6 +53,7 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
 # history 2, head 1024, bf16 base, four cameras at 224 px.
 SIZES.register("paper", SizePreset("paper", "the paper's recipe at 7B (GPU)", "paper", {
     "data.episodes": 100,
+    "data.sim_image_size": 224,
     "data.chunk": 16,
     "data.history": 2,
     "data.workers": 8,

@@ -19,7 +19,7 @@ TINY = SIZES.get("tiny").overrides
 
 
 def write_tiny_dataset(root: Path, collaborator: str, episodes: int, seed: int) -> Path:
-    final = root / dataset_name("pick", (collaborator,), episodes, seed)
+    final = root / dataset_name("pick", (collaborator,), episodes, seed, TINY.get("data.sim_image_size", 128))
     raw = final / "raw" / collaborator
     for i in range(episodes):
         write_synthetic_recording(raw / f"{collaborator}{i}.h5", seed=seed * 100 + i, duration_s=1.6 + 0.2 * i,

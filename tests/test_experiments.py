@@ -123,3 +123,29 @@ def test_bad_input_is_a_clear_message(argv, message, capsys):
     assert err.startswith("error: ")
     import re
     assert re.search(message, err), err
+
+
+@pytest.mark.parametrize("notebook, experiment", [
+    ("analyze_losses", "ablation_film"),
+    ("trainer_overfitting", "trainer_overfitting"),
+    ("action_space", "action_space"),
+])
+def test_notebooks_execute_headlessly(notebook, experiment, data_root, workdir, monkeypatch, tmp_path):
+    import nbclient
+    import nbformat
+
+    assert _run(experiment, data_root, workdir) == 0  # finished runs are skipped
+    from tests.experiment_fixtures import TINY
+    from vla_jax.experiment.datasets import dataset_name
+    monkeypatch.setenv("VLA_RUNS", str(workdir))
+    monkeypatch.setenv("VLA_EXPERIMENT", experiment)
+    monkeypatch.setenv("VLA_DATASET", str(data_root / dataset_name(
+        "pick", ("A",), TINY["data.episodes"], 0, TINY["data.sim_image_size"]) / "dataset"))
+    monkeypatch.setenv("VLA_FIGURES", str(tmp_path))
+    folder = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "notebooks")
+    nb = nbformat.read(os.path.join(folder, f"{notebook}.ipynb"), as_version=4)
+    # Run where a user opens it (the notebooks folder); it writes only under VLA_RUNS / VLA_FIGURES.
+    nbclient.NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": folder}}).execute()
+    images = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])
+              if "image/png" in o.get("data", {})]
+    assert images, "the notebook drew no figure"

@@ -30,11 +30,12 @@ class DataConfig:
     # Collaborators recorded only for evaluation (trainer_overfitting: train on A, test on B).
     heldout_collaborators: tuple[str, ...] = ()
     heldout_episodes: int = 8
+    sim_image_size: int = 128  # the simulator renders at this size; the loader resizes to the model's
     cameras: tuple[str, ...] = CAMERAS
     history: int = 2
     chunk: int = 16
     max_prompt_len: int = 32
-    workers: int = 2
+    workers: int = 2  # simulator processes and loader threads
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,7 +3,7 @@
 A dataset's folder name is its identity (task, collaborators, episodes, seed), so every
 experiment that asks for the same data reuses it and a different request never overwrites it:
 
-    data/sim-<task>-<collaborators>-<episodes>ep-s<seed>/
+    data/sim-<task>-<collaborators>-<episodes>ep-s<seed>-<image size>px/
         raw/<collaborator>/*.h5    raw HDF5 recordings (vla_jax.sim.generate)
         dataset/                   post-processed trajectories, tfds/, stats.json (vla_jax.data)
 
@@ -24,17 +24,17 @@ from vla_jax.data.stats import STATS_FILE
 from vla_jax.experiment.config import DataConfig
 
 
-def dataset_name(task: str, collaborators: tuple[str, ...], episodes: int, seed: int) -> str:
-    return f"sim-{task}-{''.join(collaborators)}-{episodes}ep-s{seed}"
+def dataset_name(task: str, collaborators: tuple[str, ...], episodes: int, seed: int, image_size: int) -> str:
+    return f"sim-{task}-{''.join(collaborators)}-{episodes}ep-s{seed}-{image_size}px"
 
 
 def ensure_dataset(
     root: str | os.PathLike, task: str, collaborators: tuple[str, ...], episodes: int, seed: int,
-    val_fraction: float, chunk: int,
+    val_fraction: float, chunk: int, image_size: int = 128, workers: int = 2,
 ) -> Path:
     """The dataset folder (holding tfds/ and stats.json), generating it if it is not cached."""
     root = Path(root).absolute()
-    final = root / dataset_name(task, collaborators, episodes, seed)
+    final = root / dataset_name(task, collaborators, episodes, seed, image_size)
     dataset_dir = final / "dataset"
     if (dataset_dir / STATS_FILE).exists():
         return dataset_dir
@@ -43,17 +43,23 @@ def ensure_dataset(
             f"{final}: exists but holds no {STATS_FILE}; it is not a finished dataset (remove it "
             "to regenerate)"
         )
-    # Imported here: a cached dataset needs no simulator (nor MuJoCo).
-    from vla_jax.sim.generate import main as generate_main
+    # Imported here: a cached dataset needs no simulator (nor MuJoCo, whose GL backend must be
+    # chosen before it is first imported).
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from vla_jax.sim.generate import episode_targets, generate
 
     root.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(dir=root, prefix=f".{final.name}.tmp-"))
     try:
         for index, collaborator in enumerate(collaborators):
-            argv = ["--task", task, "--episodes", str(episodes), "--collaborator", collaborator,
-                    "--seed", str(seed * 1000 + index), "--out", str(work / "raw" / collaborator)]
-            if generate_main(argv) != 0:
-                raise RuntimeError(f"simulator generation failed: python -m vla_jax.sim.generate {' '.join(argv)}")
+            print(f"generating {episodes} simulated '{task}' episodes with collaborator {collaborator} "
+                  f"into {final} (cached for later runs)")
+            results = generate(task, collaborator, work / "raw" / collaborator, episode_targets(task, episodes, None),
+                               workers=workers, image_size=image_size, seed=seed * 100_000 + index * 10_000)
+            failed = [r["index"] for r in results if r["path"] is None]
+            if failed:
+                raise RuntimeError(f"the simulated teleoperator failed episodes {failed} of collaborator "
+                                   f"{collaborator} after every retry; try another data.seed")
         processed = work / "dataset"
         for collaborator in collaborators:
             postprocess(work / "raw" / collaborator, processed, on_error="fail")
@@ -67,13 +73,13 @@ def ensure_dataset(
 
 def training_dataset(data: DataConfig) -> Path:
     return ensure_dataset(data.root, data.task, data.collaborators, data.episodes, data.seed,
-                          data.val_fraction, data.chunk)
+                          data.val_fraction, data.chunk, data.sim_image_size, data.workers)
 
 
 def heldout_datasets(data: DataConfig) -> dict[str, Path]:
     """{collaborator: dataset folder} of the evaluation-only collaborators (all their episodes unseen)."""
     return {
         c: ensure_dataset(data.root, data.task, (c,), data.heldout_episodes, data.seed + 1,
-                          data.val_fraction, data.chunk)
+                          data.val_fraction, data.chunk, data.sim_image_size, data.workers)
         for c in data.heldout_collaborators
     }
