@@ -84,7 +84,7 @@ def test_step_compiles_once():
         return mse_loss(params, batch, rng)
 
     _run(jax.devices(), make_batches(3, 8), loss_fn=counting_loss)
-    assert len(traces) <= 2  # one trace for the step (plus one eval_shape of the metrics)
+    assert len(traces) == 1  # one trace, however many steps
 
 
 def test_batch_not_divisible_by_devices_is_a_clear_error():

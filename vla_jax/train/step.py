@@ -60,9 +60,13 @@ class DataParallel:
     def num_devices(self) -> int:
         return self.mesh.size
 
+    @property
+    def replicated(self) -> NamedSharding:
+        return NamedSharding(self.mesh, P())
+
     def replicate(self, tree: Any) -> Any:
         """Places every leaf whole on every device."""
-        return jax.device_put(tree, NamedSharding(self.mesh, P()))
+        return jax.device_put(tree, self.replicated)
 
     def shard_batch(self, host_batch: Batch) -> dict[str, jax.Array]:
         """Places this host's slice of the global batch along `data` (leading axis split)."""
@@ -118,31 +122,23 @@ def make_train_step(
 
         grad_fn = jax.value_and_grad(loss_of, has_aux=True)
 
-        def accumulate(carry, index):
-            grads_sum, metrics_sum = carry
+        def micro_step(index):
             micro_batch = jax.tree.map(lambda x: x[index], micro)
             (_, metrics), grads = grad_fn(local_trainable, micro_batch, jax.random.fold_in(device_rng, index))
-            grads_sum = jax.tree.map(jnp.add, grads_sum, grads)
-            metrics_sum = jax.tree.map(jnp.add, metrics_sum, metrics)
-            return (grads_sum, metrics_sum), None
+            return grads, metrics
 
-        # The carries become device-varying inside the loop (they depend on the batch shard),
-        # so shard_map's type check needs them marked varying from the start.
-        def varying_zeros(shape, dtype):
-            return jax.lax.pcast(jnp.zeros(shape, dtype), (AXIS,), to="varying")
-
-        zeros_grads = jax.tree.map(lambda p: varying_zeros(p.shape, p.dtype), state.trainable)
         # Differentiate a per-device copy of the parameters, as pmap does: the gradient is then
         # this device's own, and the one reduction is the explicit pmean below (differentiating
         # the replicated value would make shard_map insert an implicit psum instead).
         local_trainable = jax.lax.pcast(state.trainable, (AXIS,), to="varying")
-        metrics_shape = jax.eval_shape(
-            lambda: loss_of(local_trainable, jax.tree.map(lambda x: x[0], micro), device_rng)[1]
-        )
-        zeros_metrics = jax.tree.map(lambda s: varying_zeros(s.shape, jnp.float32), metrics_shape)
-        (grads, metrics), _ = jax.lax.scan(
-            accumulate, (zeros_grads, zeros_metrics), jnp.arange(accum_steps)
-        )
+        # The first micro-batch outside the loop gives the carries their types (device-varying).
+        grads, metrics = micro_step(0)
+        if accum_steps > 1:
+            def accumulate(carry, index):
+                more = micro_step(index)
+                return jax.tree.map(jnp.add, carry, more), None
+
+            (grads, metrics), _ = jax.lax.scan(accumulate, (grads, metrics), jnp.arange(1, accum_steps))
         grads = jax.lax.pmean(jax.tree.map(lambda g: g / accum_steps, grads), AXIS)
         metrics = jax.lax.pmean(jax.tree.map(lambda m: m / accum_steps, metrics), AXIS)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.trainable)

@@ -82,12 +82,15 @@ def train(
     optimizer = build_optimizer(config.optimizer, config.steps)
     schedule = learning_rate_schedule(config.optimizer, config.steps)
     init_rng, train_rng = jax.random.split(jax.random.PRNGKey(seed))
-    params = jax.jit(task.init)(init_rng)
-    state = create_train_state(
-        params, task.trainable_mask(params), optimizer, train_rng, config.frozen_dtype
-    )
-    del params
-    state = parallel.replicate(state)
+    # One compiled program builds the whole step-0 state on every device (params, split, casts,
+    # optimizer state): eager per-leaf ops would each compile a small program of their own.
+    def make_state(init_key, train_key):
+        params = task.init(init_key)
+        # The mask depends only on the parameter paths, so it is concrete even while tracing.
+        return create_train_state(params, task.trainable_mask(params), optimizer, train_key, config.frozen_dtype)
+
+    make_state = jax.jit(make_state, out_shardings=parallel.replicated)
+    state = make_state(init_rng, train_rng)
 
     checkpoints = Checkpointer(
         os.path.join(run_dir, "checkpoints"), keep=config.keep_checkpoints,
@@ -100,7 +103,8 @@ def train(
                 f"{run_dir} already holds checkpoints (latest step {checkpoints.latest_step()}); "
                 "pass --resume to continue it, or choose another --workdir"
             )
-        state, meta = checkpoints.restore(state)
+        host_state, meta = checkpoints.restore(jax.eval_shape(lambda: state))
+        state = parallel.replicate(host_state)
         task.batches.set_state(meta["loader"])
         start = int(meta["step"])
 
@@ -136,7 +140,8 @@ def train(
                 for split, values in eval_metrics.items():
                     logger.log(step, split, values)
             if checkpoints.should_save(step) or step == config.steps:
-                checkpoints.save(step, state, {**task.meta, "loader": task.batches.get_state()})
+                # Saved from one host copy: the replicated arrays would be written slice by slice.
+                checkpoints.save(step, parallel.fetch(state), {**task.meta, "loader": task.batches.get_state()})
                 last_saved = step
             logger.advance(1, metrics["loss"])
     finally:
