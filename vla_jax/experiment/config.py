@@ -34,7 +34,7 @@ class DataConfig:
     cameras: tuple[str, ...] = CAMERAS
     history: int = 2
     chunk: int = 16
-    max_prompt_len: int = 32
+    max_prompt_len: int = 48  # byte-level tokens: the simulator prompts are ~45 characters
     workers: int = 2  # simulator processes and loader threads
 
 
