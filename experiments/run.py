@@ -70,6 +70,9 @@ def main(argv=None) -> int:
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    except (FileExistsError, FloatingPointError) as err:  # an unfinished run; a non-finite loss
+        print(f"error: {err}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -65,6 +65,8 @@ def run_experiment(
 ) -> str:
     """Runs what is missing of the experiment and writes its report; returns the results.md path."""
     # Imported here: the training stack (JAX, the model, the data) is only needed to run.
+    import jax
+
     from vla_jax.train.vla_task import train_and_evaluate
 
     exp_dir = os.path.abspath(os.path.join(launch.workdir, experiment.name))
@@ -84,4 +86,6 @@ def run_experiment(
         with open(os.path.join(directory, "config.json"), "w", encoding="utf-8") as f:
             json.dump(to_dict(config), f, indent=1)
         train_and_evaluate(config, directory, exp_dir, resume=launch.resume)
+    if jax.process_index() != 0:  # in a multi-host run, process 0 writes the report
+        return os.path.join(exp_dir, "results.md")
     return reports.training_report(experiment, labels, exp_dir)
