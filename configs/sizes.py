@@ -34,12 +34,14 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
     "data.sim_image_size": 64,
     "data.heldout_episodes": 10,
     "data.chunk": 16,
-    "data.cameras": ("front", "top"),
-    "train.steps": 600,
+    # A hand camera sees the cubes up close (reach, grasp, yaw); the front camera sees the
+    # collaborator's gesture.
+    "data.cameras": ("hand_left", "front"),
+    "train.steps": 400,
     "train.batch_size": 16,
     "train.log_every": 10,
     "train.eval_every": 0,
-    "train.checkpoint_every": 300,
+    "train.checkpoint_every": 200,
     "train.optimizer.schedule": "cosine",
     "train.optimizer.warmup_steps": 30,
     "train.optimizer.lr": 1e-3,
