@@ -8,6 +8,7 @@ appears in several) are compiled once through JAX's persistent compilation cache
 import csv
 import json
 import os
+import re
 
 import jax
 import pytest
@@ -18,7 +19,6 @@ from configs.sizes import SIZES
 from experiments.registry import EXPERIMENTS
 from experiments.run import main
 from tests.experiment_fixtures import tiny_data_root
-from vla_jax.config.overrides import ConfigError
 from vla_jax.experiment.runner import Launch, plan
 from vla_jax.train.logging import read_metrics
 
@@ -121,7 +121,6 @@ def test_bad_input_is_a_clear_message(argv, message, capsys):
     assert main([*argv, "--dry-run"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ")
-    import re
     assert re.search(message, err), err
 
 

@@ -1,6 +1,5 @@
 """The training loop: exact resume, checkpoints kept and atomic, logs, and the NaN stop."""
 
-import json
 import os
 
 import jax.numpy as jnp

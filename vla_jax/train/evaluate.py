@@ -27,7 +27,7 @@ from vla_jax.experiment.config import RunConfig
 from vla_jax.metrics import compact_errors, raw_action_errors
 from vla_jax.models import vla
 from vla_jax.train.objective import composite_loss
-from vla_jax.train.step import AXIS, DataParallel, make_predict_step
+from vla_jax.train.step import DataParallel, make_predict_step
 
 
 def fixed_frames(loader: Loader, max_frames: int, batch_size: int) -> list[dict[str, np.ndarray]]:
