@@ -132,7 +132,8 @@ def plot_position_distributions(raw_positions: np.ndarray, delta_positions: np.n
         for col, axis in enumerate("xyz"):
             ax = axes[row][col]
             v = np.asarray(values)[:, col]
-            ax.hist(v, bins=60, density=True, alpha=0.7)
+            # A (nearly) constant coordinate gets one bin: 60 bins of a zero-width range do not exist.
+            ax.hist(v, bins=60 if np.ptp(v) > 1e-6 else 1, density=True, alpha=0.7)
             mu, sigma = float(v.mean()), float(v.std()) or 1.0
             grid = np.linspace(v.min(), v.max(), 200)
             ax.plot(grid, np.exp(-0.5 * ((grid - mu) / sigma) ** 2) / (sigma * np.sqrt(2 * np.pi)), "k--", linewidth=1)
