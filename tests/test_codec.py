@@ -95,7 +95,8 @@ def test_pca_spectrum_and_orthonormal_components():
     assert ratio.shape == (16,) and np.all(np.diff(ratio) <= 1e-7)
     np.testing.assert_allclose(ratio.sum(), 1.0, atol=1e-6)
     assert ratio[:3].sum() > 0.99  # the fixture's joints live on a 3-D subspace plus noise
-    np.testing.assert_allclose(pca.components @ pca.components.T, np.eye(16), atol=1e-5)
+    components = np.asarray(pca.components)
+    np.testing.assert_allclose(components @ components.T, np.eye(16), atol=1e-5)
     top = pca.top(4)
     assert top.n_components == 4 and top.explained_variance_ratio.shape == (16,)
     restored = PCA.from_json(json.loads(json.dumps(top.to_json())))

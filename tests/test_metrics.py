@@ -43,7 +43,7 @@ def test_action_metrics_of_a_perfect_prediction_show_only_the_pca_truncation():
     metrics = jax.jit(action_metrics)(codec, jit_encode(codec, raw, state), raw, state)
     np.testing.assert_allclose([metrics[k] for k in ("l1", "l2", "pca_l1")], 0.0, atol=1e-5)  # jit vs jit rounding
     np.testing.assert_allclose(metrics["position_m"], 0.0, atol=1e-5)
-    np.testing.assert_allclose(metrics["rotation_rad"], 0.0, atol=2e-3)  # float32 angle of a near-identity
+    np.testing.assert_allclose(metrics["rotation_rad"], 0.0, atol=1e-5)
     # The joints error is the 4-component reconstruction error, computed here in float64.
     joints = raw[..., 7:].astype(np.float64)
     components, mean = np.asarray(codec.pca.components, np.float64), np.asarray(codec.pca.mean, np.float64)

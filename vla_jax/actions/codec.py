@@ -163,14 +163,19 @@ def fit_pca(joints, n_components: int | None = None) -> PCA:
     return PCA(*(jnp.asarray(a, jnp.float32) for a in (mean, components[:k], ratio)))
 
 
+# GPUs run float32 matmuls in TF32 by default (~1e-3 relative error), which would make the codec's
+# round trip lossy; these products are tiny ([..., 16] x [16, k]), so full precision costs nothing.
+_FULL_PRECISION = jax.lax.Precision.HIGHEST
+
+
 def pca_encode(pca: PCA, joints):
     """Joint positions `[..., J]` -> PCA coordinates `[..., k]` (k = `pca.n_components`)."""
-    return (joints - pca.mean) @ pca.components.T
+    return jnp.matmul(joints - pca.mean, pca.components.T, precision=_FULL_PRECISION)
 
 
 def pca_decode(pca: PCA, z):
     """PCA coordinates `[..., k]` -> joint positions `[..., J]` (inverse PCA)."""
-    return pca.mean + z @ pca.components
+    return pca.mean + jnp.matmul(z, pca.components, precision=_FULL_PRECISION)
 
 
 def compact_actions(raw, state, pca: PCA):
