@@ -108,8 +108,10 @@ def test_pca_rejects_bad_input():
         fit_pca(np.ones((10, 16)))
     with pytest.raises(ValueError, match=r"n_components must be in 1..16"):
         fit_pca(np.random.default_rng(0).normal(size=(10, 16)), 17)
-    with pytest.raises(ValueError, match=r"stats.json\['hand_pca'\]: expected"):
-        PCA.from_json({"mean": [0.0] * 16, "components": [[0.0] * 15]}, "stats.json['hand_pca']")
+    with pytest.raises(ValueError, match=r"stats.json\['hand_pca'\]: missing fields \['explained_variance_ratio'\]"):
+        PCA.from_json({"mean": [0.0] * 16, "components": [[0.0] * 16]}, "stats.json['hand_pca']")
+    with pytest.raises(ValueError, match=r"got mean \(16,\), components \(1, 15\)"):
+        PCA.from_json({"mean": [0.0] * 16, "components": [[0.0] * 15], "explained_variance_ratio": [0.0] * 16})
 
 
 @pytest.mark.parametrize("kind", ["compact", "identity"])

@@ -105,8 +105,11 @@ class PCA:
     def from_json(cls, data: dict, source: str = "hand PCA") -> "PCA":
         """Inverse of `to_json`; `source` names the place in error messages (e.g. "stats.json['hand_pca']")."""
         expected = "{'mean': [J], 'components': [k][J], 'explained_variance_ratio': [J]}"
-        if not isinstance(data, dict) or any(f not in data for f in ("mean", "components", "explained_variance_ratio")):
-            raise ValueError(f"{source}: expected {expected}, got {data if not isinstance(data, dict) else sorted(data)}")
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: expected a dict {expected}, got {type(data).__name__}")
+        missing = [f for f in ("mean", "components", "explained_variance_ratio") if f not in data]
+        if missing:
+            raise ValueError(f"{source}: missing fields {missing}; expected {expected}")
         try:
             mean = np.asarray(data["mean"], np.float64)
             components = np.asarray(data["components"], np.float64)
