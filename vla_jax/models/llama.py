@@ -74,6 +74,40 @@ def apply_rotary(x: jax.Array, cos: jax.Array, sin: jax.Array) -> jax.Array:
     return (x32 * cos + rotated * sin).astype(x.dtype)
 
 
+class Attention(nn.Module):
+    config: LlamaConfig
+    lora: LoRAConfig
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array) -> jax.Array:
+        cfg = self.config
+        b, t, _ = x.shape
+        e = cfg.head_dim
+        q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(x)
+        k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(x)
+        v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
+        cos, sin = rotary
+        q = apply_rotary(q.reshape(b, t, cfg.heads, e), cos, sin)
+        k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
+        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask)
+        return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
+            attended.reshape(b, t, cfg.heads * e))
+
+
+class SwiGLU(nn.Module):
+    config: LlamaConfig
+    lora: LoRAConfig
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        cfg = self.config
+        gate = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="gate_proj")(x)
+        up = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="up_proj")(x)
+        return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="down_proj")(jax.nn.silu(gate) * up)
+
+
 class LlamaBlock(nn.Module):
     config: LlamaConfig
     lora: LoRAConfig
@@ -82,22 +116,8 @@ class LlamaBlock(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array):
         cfg = self.config
-        b, t, _ = x.shape
-        e = cfg.head_dim
-        h = RMSNorm(cfg.norm_eps, name="attn_norm")(x)
-        q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(h)
-        k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(h)
-        v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(h)
-        cos, sin = rotary
-        q = apply_rotary(q.reshape(b, t, cfg.heads, e), cos, sin)
-        k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
-        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask)
-        x = x + Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
-            attended.reshape(b, t, cfg.heads * e))
-        h = RMSNorm(cfg.norm_eps, name="mlp_norm")(x)
-        gate = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="gate_proj")(h)
-        up = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="up_proj")(h)
-        x = x + Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="down_proj")(jax.nn.silu(gate) * up)
+        x = x + Attention(cfg, self.lora, self.dtype, name="attn")(RMSNorm(cfg.norm_eps, name="attn_norm")(x), rotary, mask)
+        x = x + SwiGLU(cfg, self.lora, self.dtype, name="mlp")(RMSNorm(cfg.norm_eps, name="mlp_norm")(x))
         return x, None
 
 

@@ -1,0 +1,181 @@
+"""The VLA model: adapters start as no-ops, LoRA merges exactly, the attention pattern, shapes, retracing."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from flax import traverse_util
+
+from vla_jax.models import lora, sizes, vla
+from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
+
+TINY = sizes.get_config("tiny")
+
+
+@pytest.fixture(scope="module")
+def params():
+    return vla.init(jax.random.key(0), TINY)
+
+
+def random_batch(config, batch_size=2, num_images=2, prompt_length=6, seed=0):
+    rng = np.random.default_rng(seed)
+    batch = vla.example_batch(config, batch_size, num_images, prompt_length)
+    batch["pixels_siglip"] = rng.normal(size=batch["pixels_siglip"].shape).astype(np.float32)
+    batch["pixels_dino"] = rng.normal(size=batch["pixels_dino"].shape).astype(np.float32)
+    batch["tokens"] = rng.integers(2, 300, size=batch["tokens"].shape).astype(np.int32)
+    batch["token_mask"] = np.arange(prompt_length)[None] < np.array([prompt_length, prompt_length - 2])[:batch_size, None]
+    batch["proprio"] = rng.uniform(-1, 1, size=batch["proprio"].shape).astype(np.float32)
+    return batch
+
+
+def randomise(tree, predicate, seed=1, scale=0.5):
+    flat = traverse_util.flatten_dict(tree)
+    keys = jax.random.split(jax.random.key(seed), len(flat))
+    return traverse_util.unflatten_dict({
+        k: scale * jax.random.normal(key, v.shape) if predicate(k) else v for key, (k, v) in zip(keys, flat.items())})
+
+
+_apply = jax.jit(lambda p, b, c, hand_head=True: vla.apply(p, b, c, train=False, hand_head=hand_head),
+                 static_argnums=(2, 3))
+
+
+def actions(p, batch, config=TINY):
+    return np.asarray(_apply(p, batch, config)[0]["actions"])
+
+
+def test_lora_with_zero_b_equals_the_base_model(params):
+    batch = random_batch(TINY)
+    base, adapters = lora.split_lora(params)
+    assert adapters and all(k[-1] in lora.LORA_LEAVES for k in traverse_util.flatten_dict(adapters))
+    np.testing.assert_allclose(actions(params, batch), actions(base, batch), atol=1e-6, rtol=1e-6)
+    assert lora.merge_trees(base, adapters).keys() == params.keys()
+
+
+def test_merged_lora_equals_unmerged(params):
+    batch = random_batch(TINY)
+    trained = randomise(params, lambda k: k[-1] == "lora_b", scale=0.05)
+    unmerged = actions(trained, batch)
+    assert not np.allclose(unmerged, actions(params, batch), atol=1e-4)  # the adapters do act
+    merged = lora.merge_lora(trained, TINY.lora)
+    assert not any(lora.is_lora_path(k) for k in traverse_util.flatten_dict(merged))
+    np.testing.assert_allclose(actions(merged, batch), unmerged, atol=1e-5, rtol=1e-5)
+
+
+def test_film_at_init_equals_no_film(params):
+    batch = random_batch(TINY)
+    no_film = dataclasses.replace(TINY, film=False)
+    without = traverse_util.unflatten_dict(
+        {k: v for k, v in traverse_util.flatten_dict(params).items() if "film" not in k})
+    # Equal up to float reassociation: the two configs compile to differently fused programs.
+    np.testing.assert_allclose(actions(params, batch), actions(without, batch, no_film), atol=1e-5, rtol=1e-5)
+    modulated = randomise(params, lambda k: "film" in k and k[-1] == "kernel", scale=0.2)
+    assert not np.allclose(actions(modulated, batch), actions(params, batch), atol=1e-4)
+
+
+def test_action_tokens_see_the_prefix_and_the_prefix_never_sees_them():
+    """Perturb one sequence position at a time through the decoder with the VLA's mask."""
+    llm = vla.Llama(TINY.llm, TINY.lora)
+    token_mask = jnp.array([[True, True, True, False]])
+    prefix, actions_n = 3, 5
+    positions, mask = vla.attention_layout(token_mask, prefix, actions_n)
+    t = prefix + 4 + actions_n
+    x = jax.random.normal(jax.random.key(0), (1, t, TINY.llm.width))
+    p = llm.init(jax.random.key(1), x, positions, mask)
+    run = jax.jit(lambda x: llm.apply(p, x, positions, mask))
+    base = run(x)
+    first_action = t - actions_n
+    # An action token changed: every prefix output stays, every action output may move.
+    moved = run(x.at[0, first_action + 2].add(1.0))
+    np.testing.assert_array_equal(moved[0, :first_action], base[0, :first_action])
+    assert np.all(np.abs(moved[0, first_action:] - base[0, first_action:]).max(-1) > 1e-6)
+    # A prompt token changed: earlier prefix outputs stay, later prefix and all action outputs move.
+    moved = run(x.at[0, prefix + 1].add(1.0))
+    np.testing.assert_array_equal(moved[0, :prefix + 1], base[0, :prefix + 1])
+    assert np.all(np.abs(moved[0, first_action:] - base[0, first_action:]).max(-1) > 1e-6)
+    # The padded prompt slot is no key: changing it changes no other output.
+    moved = run(x.at[0, prefix + 3].add(1.0))
+    others = np.arange(t) != prefix + 3
+    np.testing.assert_array_equal(moved[0, others], base[0, others])
+
+
+def test_prompt_padding_does_not_change_the_actions(params):
+    batch = random_batch(TINY, batch_size=1, prompt_length=5)
+    longer = dict(batch, tokens=np.pad(batch["tokens"], ((0, 0), (0, 3)), constant_values=7),
+                  token_mask=np.pad(batch["token_mask"], ((0, 0), (0, 3))))
+    np.testing.assert_allclose(actions(params, longer), actions(params, batch), atol=1e-5)
+
+
+@pytest.mark.parametrize("num_images", [1, 2, 4])
+def test_shapes(params, num_images):
+    batch = random_batch(TINY, num_images=num_images)
+    outputs, aux = _apply(params, batch, TINY)
+    assert outputs["actions"].shape == (2, TINY.chunk, TINY.action_dim)
+    assert outputs["hand_keypoints"].shape == (2, num_images, 21, 2)
+    assert outputs["target_logits"].shape == (2, 2)
+    p = TINY.siglip.num_patches
+    assert aux["siglip/patches"].shape == (2, num_images, p, TINY.siglip.width)
+    assert aux["llm/hidden"].shape == (2, TINY.sequence_length(num_images, 6), TINY.llm.width)
+    inference, _ = _apply(params, batch, TINY, False)
+    assert set(inference) == {"actions"}
+    np.testing.assert_allclose(inference["actions"], outputs["actions"], atol=1e-5, rtol=1e-5)
+
+
+def test_no_retrace_across_steps(params):
+    traces = []
+
+    @jax.jit
+    def step(p, batch):
+        traces.append(1)
+        return vla.apply(p, batch, TINY, train=True)[0]["actions"].sum()
+
+    for seed in range(3):
+        step(params, random_batch(TINY, seed=seed))
+    assert len(traces) == 1
+
+
+def test_trainable_mask_selects_adapters_and_new_modules(params):
+    mask = traverse_util.flatten_dict(trainable_mask(params))
+    assert mask[("llm", "layers_0", "attn", "q_proj", "lora_b")]
+    assert mask[("dino", "blocks_1", "film", "gamma", "kernel")]
+    assert mask[("action_head", "mlp", "fc_out", "kernel")] and mask[("proprio_projector", "fc1", "kernel")]
+    assert not mask[("llm", "layers_0", "attn", "q_proj", "kernel")]
+    assert not mask[("siglip", "patch_embed", "kernel")] and not mask[("llm", "embed_tokens", "embedding")]
+    trainable, frozen = split_trainable(params)
+    assert lora.merge_trees(trainable, frozen).keys() == params.keys()
+    cast = traverse_util.flatten_dict(cast_params(params))
+    assert cast[("llm", "layers_0", "attn", "q_proj", "kernel")].dtype == jnp.bfloat16
+    assert cast[("llm", "layers_0", "attn", "q_proj", "lora_a")].dtype == jnp.float32
+
+
+def test_bf16_base_runs_close_to_f32(params):
+    batch = random_batch(TINY)
+    config = dataclasses.replace(TINY, dtype="bfloat16")
+    low = actions(cast_params(params), batch, config)
+    np.testing.assert_allclose(low, actions(params, batch), atol=0.1)
+
+
+def test_scanned_layers_equal_unrolled(params):
+    from vla_jax.models.llama import to_layer_layout
+    scanned_cfg = dataclasses.replace(TINY, llm=dataclasses.replace(TINY.llm, scan_layers=True,
+                                                                     remat_policy="nothing_saveable"))
+    scanned = dict(params, llm=to_layer_layout(params["llm"], scan_layers=True))
+    assert scanned["llm"]["layers"]["attn"]["q_proj"]["kernel"].shape[0] == TINY.llm.depth
+    batch = random_batch(TINY)
+    np.testing.assert_allclose(actions(scanned, batch, scanned_cfg), actions(params, batch), atol=1e-5)
+    assert to_layer_layout(scanned["llm"], scan_layers=False).keys() == params["llm"].keys()
+
+
+def test_proprio_norm_maps_q01_q99_to_minus_one_one():
+    stats = {"q01": np.linspace(-1, 1, 23), "q99": np.linspace(1, 3, 23), "mean": np.zeros(23)}
+    norm = vla.ProprioNorm.from_stats(stats)
+    x = np.stack([stats["q01"], stats["q99"], (stats["q01"] + stats["q99"]) / 2, stats["q99"] + 5])
+    np.testing.assert_allclose(norm(x), [[-1] * 23, [1] * 23, [0] * 23, [1] * 23], atol=1e-6)
+    with pytest.raises(ValueError, match="q01"):
+        vla.ProprioNorm.from_stats({"q01": np.zeros(3), "q99": np.ones(3)})
+
+
+def test_unknown_size_names_the_closest():
+    with pytest.raises(KeyError, match="small"):
+        sizes.get_config("smal")

@@ -1,0 +1,1 @@
+"""Checkpoint converters: OpenVLA, HF LLaMA and timm ViT layouts -> vla_jax parameter trees."""
