@@ -9,9 +9,11 @@ import pytest
 from flax import traverse_util
 
 from vla_jax.models import lora, sizes, vla
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
 
-TINY = sizes.get_config("tiny")
+# `tiny` itself trains from scratch without LoRA; these tests exercise the adapters.
+TINY = sizes.get_config("tiny", lora=LoRAConfig(rank=8, alpha=16.0))
 
 
 @pytest.fixture(scope="module")
@@ -117,9 +119,10 @@ def test_shapes(params, num_images):
     p = TINY.siglip.num_patches
     assert aux["siglip/patches"].shape == (2, num_images, p, TINY.siglip.width)
     assert aux["llm/hidden"].shape == (2, TINY.sequence_length(num_images, 6), TINY.llm.width)
-    inference, _ = _apply(params, batch, TINY, False)
-    assert set(inference) == {"actions"}
-    np.testing.assert_allclose(inference["actions"], outputs["actions"], atol=1e-5, rtol=1e-5)
+    if num_images == 1:  # one compile of the inference variant is enough
+        inference, _ = _apply(params, batch, TINY, False)
+        assert set(inference) == {"actions"}
+        np.testing.assert_allclose(inference["actions"], outputs["actions"], atol=1e-5, rtol=1e-5)
 
 
 def test_no_retrace_across_steps(params):

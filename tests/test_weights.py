@@ -20,10 +20,12 @@ from safetensors.torch import save_file  # noqa: E402
 
 from vla_jax.models import sizes, vla  # noqa: E402
 from vla_jax.models.llama import Llama  # noqa: E402
+from vla_jax.models.lora import LoRAConfig  # noqa: E402
 from vla_jax.models.vit import ViT  # noqa: E402
 from vla_jax.weights import convert  # noqa: E402
 
-TINY = sizes.get_config("tiny")
+# `tiny` itself trains from scratch without LoRA; these tests exercise the adapters.
+TINY = sizes.get_config("tiny", lora=LoRAConfig(rank=8, alpha=16.0))
 TOL = 1e-4
 
 
@@ -98,7 +100,7 @@ def test_hf_llama_parity_with_gqa_and_padding(tmp_path):
     config = TINY.llm
     assert config.kv_heads < config.heads
     model = hf_llama(config)
-    model.save_pretrained(tmp_path / "hf", max_shard_size="2MB")  # sharded, with an index
+    model.save_pretrained(tmp_path / "hf", max_shard_size="100KB")  # sharded, with an index
     assert (tmp_path / "hf" / "model.safetensors.index.json").exists()
     report = convert.convert("hf-llama", tmp_path / "hf", tmp_path / "out", TINY)
     assert report.missing == [] and report.unexpected == []
@@ -154,7 +156,7 @@ def test_openvla_checkpoint_round_trips_and_runs(tmp_path, pixels):
                for k in merge_report["kept"])
     batch = vla.example_batch(TINY, batch_size=1, num_images=2, prompt_length=3)
     batch |= {"pixels_dino": pixels[None], "pixels_siglip": pixels[None], "tokens": np.array([[5, 9, 2]], np.int32)}
-    outputs, aux = vla.apply(params, batch, TINY, train=False)
+    outputs, aux = jax.jit(lambda p, b: vla.apply(p, b, TINY, train=False))(params, batch)
     assert np.all(np.isfinite(outputs["actions"]))
     # LoRA and FiLM start as no-ops, so the converted towers reproduce the references inside the VLA.
     np.testing.assert_allclose(aux["dino/patches"][0], timm_features(dino, pixels), atol=TOL, rtol=TOL)

@@ -2,8 +2,15 @@
 
 `paper` is the real architecture: DINOv2 ViT-L/14-reg4 and SigLIP So400m/14 at 224 px (256
 patches each), the 2176 -> 8704 -> 4096 -> 4096 projector, LLaMA-2-7B with OpenVLA's padded
-vocabulary of 32064, and a 1024-wide head. `small` was sized so a training step at batch 16 with
-two cameras fits the CPU time budget (benchmarks/model_step.py measures it).
+vocabulary of 32064, LoRA r=32 / alpha=16, and a 1024-wide head.
+
+`tiny` and `small` are trained from scratch (no pretrained weights exist for them), so they carry
+no LoRA (train them with `trainable_mask(params, train_base=True)`; set `lora=LoRAConfig()` to
+study adapters) and a vocabulary of 1024 ids, enough for a tokenizer fitted to the task prompts
+(ids must be below `llm.vocab_size`: an embedding lookup cannot check). Both costs matter on the
+CPU: at batch 16 with two cameras, LoRA r=32 made the `small` step ~3x slower and a 32064-row
+embedding's gradient ~1.5x. `small` was sized so that step stays near 0.2 s on the 2-core machine
+(benchmarks/model_step.py measures it).
 """
 
 from __future__ import annotations
@@ -12,10 +19,13 @@ import dataclasses
 import difflib
 
 from vla_jax.models.llama import LlamaConfig
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.vit import ViTConfig
 from vla_jax.models.vla import VLAConfig
 
 LLAMA_VOCAB = 32064
+SCRATCH_VOCAB = 1024
+SCRATCH = LoRAConfig(rank=0)
 
 
 def _dino(width, depth, heads, mlp, patch, image):
@@ -32,13 +42,13 @@ SIZES = {
     "tiny": VLAConfig(
         siglip=_siglip(32, 2, 2, 64, 8, 16),
         dino=_dino(32, 2, 2, 64, 8, 16),
-        llm=LlamaConfig(vocab_size=LLAMA_VOCAB, width=64, depth=2, heads=4, kv_heads=2, mlp_dim=128),
-        chunk=4, action_dim=10, head_hidden=32),
+        llm=LlamaConfig(vocab_size=SCRATCH_VOCAB, width=64, depth=2, heads=4, kv_heads=2, mlp_dim=128),
+        lora=SCRATCH, chunk=4, action_dim=10, head_hidden=32),
     "small": VLAConfig(
         siglip=_siglip(64, 3, 2, 128, 8, 32),
         dino=_dino(64, 3, 2, 128, 8, 32),
-        llm=LlamaConfig(vocab_size=LLAMA_VOCAB, width=128, depth=3, heads=4, kv_heads=2, mlp_dim=256),
-        chunk=16, action_dim=10, head_hidden=128),
+        llm=LlamaConfig(vocab_size=SCRATCH_VOCAB, width=64, depth=2, heads=4, kv_heads=2, mlp_dim=128),
+        lora=SCRATCH, chunk=16, action_dim=10, head_hidden=64),
     "paper": VLAConfig(
         siglip=_siglip(1152, 27, 16, 4304, 14, 224),
         dino=_dino(1024, 24, 16, 4096, 14, 224),
