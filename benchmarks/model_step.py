@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 
 import jax
@@ -55,16 +56,21 @@ def main() -> None:
     params, opt_state, loss = step(params, opt_state, batch)
     jax.block_until_ready(loss)
     compile_s = time.perf_counter() - start
-    times = []
+    # CPU seconds as well as wall seconds: on a shared machine the wall clock measures the load,
+    # while CPU time per step bounds what the step costs with the cores to itself.
+    times, cpu_times = [], []
     for _ in range(args.steps):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         params, opt_state, loss = step(params, opt_state, batch)
         jax.block_until_ready(loss)
         times.append(time.perf_counter() - start)
+        cpu_times.append(time.process_time() - cpu_start)
     n = sum(x.size for x in jax.tree.leaves(params))
     result = {"size": args.size, "batch": args.batch, "images": args.images, "prompt": args.prompt,
               "train_base": args.train_base, "params": n, "compile_s": round(compile_s, 2),
               "step_s_median": round(float(np.median(times)), 4), "step_s_min": round(min(times), 4),
+              "step_cpu_s_median": round(float(np.median(cpu_times)), 4), "cpus": os.cpu_count(),
+              "load_average_1m": round(os.getloadavg()[0], 2),
               "sequence_length": config.sequence_length(args.images, args.prompt), "device": str(jax.devices()[0])}
     print(json.dumps(result))
     if args.out:
