@@ -9,6 +9,7 @@ import pytest
 from flax import traverse_util
 
 from vla_jax.models import lora, sizes, vla
+from vla_jax.models.llama import Llama
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
 
@@ -78,7 +79,7 @@ def test_film_at_init_equals_no_film(params):
 
 def test_action_tokens_see_the_prefix_and_the_prefix_never_sees_them():
     """Perturb one sequence position at a time through the decoder with the VLA's mask."""
-    llm = vla.Llama(TINY.llm, TINY.lora)
+    llm = Llama(TINY.llm, TINY.lora)
     token_mask = jnp.array([[True, True, True, False]])
     prefix, actions_n = 3, 5
     positions, mask = vla.attention_layout(token_mask, prefix, actions_n)

@@ -177,18 +177,10 @@ def example_batch(config: VLAConfig, batch_size: int = 1, num_images: int = 1, p
     }
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def init(rng: jax.Array, config: VLAConfig) -> dict:
     """Parameters (float32) of a fresh model; LoRA B and FiLM projections start at zero."""
-    return _compiled_init(config)(rng)
-
-
-@functools.lru_cache(maxsize=None)
-def _compiled_init(config: VLAConfig):
-    # Init runs once, so on the CPU it is compiled without backend optimisation: that cut the
-    # tiny model's init compile roughly 3x (18 s -> 7 s) and costs nothing that matters.
-    options = {"xla_backend_optimization_level": 0} if jax.default_backend() == "cpu" else None
-    fn = lambda rng: VLA(config).init(rng, example_batch(config), hand_head=True)["params"]
-    return jax.jit(fn, compiler_options=options)
+    return VLA(config).init(rng, example_batch(config), hand_head=True)["params"]
 
 
 def apply(params: dict, batch: Mapping[str, jax.Array], config: VLAConfig, *, train: bool,
