@@ -44,12 +44,11 @@ class Dense(nn.Module):
     lora: LoRAConfig
     use_bias: bool = True
     dtype: Any = jnp.float32
-    kernel_init: Any = nn.initializers.lecun_normal()
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         fan_in = x.shape[-1]
-        kernel = self.param("kernel", self.kernel_init, (fan_in, self.features), jnp.float32)
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (fan_in, self.features), jnp.float32)
         y = jnp.dot(x.astype(self.dtype), kernel.astype(self.dtype))
         if self.use_bias:
             bias = self.param("bias", nn.initializers.zeros, (self.features,), jnp.float32)
@@ -87,7 +86,7 @@ def merge_trees(*trees: dict) -> dict:
 
 
 def merge_lora(params: dict, lora: LoRAConfig) -> dict:
-    """Fold every adapter into its kernel (`kernel + scale * a @ b`) and drop the adapter leaves.
+    """Fold every adapter into its kernel (`kernel + alpha / r * a @ b`) and drop the adapter leaves.
 
     The result runs through the same model and config (Dense skips absent adapters) and computes
     the same function up to float rounding; use it for inference.
@@ -101,6 +100,7 @@ def merge_lora(params: dict, lora: LoRAConfig) -> dict:
             a = flat[key[:-1] + ("lora_a",)]
             b = flat[key[:-1] + ("lora_b",)]
             delta = jnp.einsum("...ir,...ro->...io", a.astype(jnp.float32), b.astype(jnp.float32))
-            value = (value.astype(jnp.float32) + lora.scale * delta).astype(value.dtype)
+            scale = lora.alpha / a.shape[-1]  # the adapter's own rank, as Dense applies it
+            value = (value.astype(jnp.float32) + scale * delta).astype(value.dtype)
         merged[key] = value
     return traverse_util.unflatten_dict(merged)

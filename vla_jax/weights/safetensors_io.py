@@ -79,4 +79,4 @@ def write_streaming(path: str | Path, specs: Iterable[tuple[str, tuple[int, ...]
             array = np.ascontiguousarray(produce(name), dtype=dtype)
             if array.shape != tuple(shape):
                 raise ValueError(f"{path}: tensor {name} produced shape {array.shape}, declared {tuple(shape)}")
-            f.write(array.tobytes())
+            f.write(array.data)  # the buffer itself: no second copy of a large tensor
