@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from vla_jax.sim import collaborator, hand, kinematics, scene
-from vla_jax.sim.env import DOWN, HOLD_TCP, Env, quat_mul, yaw_quat
+from vla_jax.sim.env import DOWN, Env, quat_mul, yaw_quat
 
 LIFT_Z = 0.26  # tool height after lifting
 READY_TCP = np.asarray(kinematics.tool_pose(jnp.asarray(kinematics.PANDA_READY))[0])
@@ -88,7 +88,7 @@ def _pick_plan(params, time, t0):
 def _pass_plan(params, obs, info, time, t0, start_pos, palm_half_z):
     """Tool position and synergy weights of carrying the cube over the palm and releasing it."""
     speed = params["speed"]
-    t_carry, t_lower, t_open, t_back = 2.0 / speed, 0.8 / speed, 0.5, 1.0 / speed
+    t_carry, t_lower, t_open = 2.0 / speed, 0.8 / speed, 0.5
     # The operator watches the held cube and centres *it* (not the hand) over the palm; the
     # correction is the cube's offset in the hand, bounded so a lost cube cannot drag the hand.
     held = jnp.where(info["target"] == 0, obs["cube_pos"][0], obs["cube_pos"][1]) - obs["proprio"][:3]
@@ -97,11 +97,14 @@ def _pass_plan(params, obs, info, time, t0, start_pos, palm_half_z):
     # Release with the cube's bottom 8 mm above the palm's surface.
     release = palm + jnp.array([0.0, 0.0, palm_half_z + scene.CUBE_HALF + 0.008])
     above = release + jnp.array([0.0, 0.0, 0.08])
-    back = jnp.array([HOLD_TCP[0], palm[1] * 0.5, release[2] + 0.15])
+    top_z = release[2:3] + 0.15
     t1, t2, t3 = t0 + t_carry, t0 + t_carry + t_lower, t0 + t_carry + t_lower + t_open
     pos = _segment(start_pos, above, (time - t0) / t_carry, params["arc"] * jnp.array([1.0, 1.0, 0.5]))
     pos = jnp.where(time > t1, _segment(above, release, (time - t1) / t_lower, 0.0), pos)
-    pos = jnp.where(time > t3, _segment(release, back, (time - t3) / t_back, 0.0), pos)
+    # Withdraw straight up from wherever the hand is: the cube-centring offset above vanishes once
+    # the cube is out of the hand, and a sideways move would sweep the cube off the palm.
+    up = jnp.concatenate([obs["proprio"][:2], jnp.minimum(obs["proprio"][2:3] + 0.04, top_z)])
+    pos = jnp.where(time > t3, up, pos)
     w_open = _smooth((time - t2) / t_open)
     weights = _GRASP_W + w_open * (_RELEASE_W - _GRASP_W)
     return pos, weights
