@@ -64,7 +64,11 @@ def test_mjx_and_c_mujoco_agree_on_a_short_trajectory():
     np.testing.assert_allclose(np.asarray(mjx_state.obs["proprio"]), np.asarray(c_state.obs["proprio"]), atol=2e-3)
 
 
-@pytest.mark.parametrize("task", sorted(tasks.TASKS))
+@pytest.mark.parametrize(
+    "task",
+    # pick_then_pass is a 15 s episode with its own compile: a few minutes on 2 cores.
+    ["pick", "pass", pytest.param("pick_then_pass", marks=pytest.mark.slow)],
+)
 def test_teleop_succeeds_on_a_handful_of_seeds(task):
     env = make_env(task, "A", "mujoco")
     teleop = Teleop(env)
