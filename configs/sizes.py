@@ -1,9 +1,11 @@
 """`--size tiny|small|paper`: the model size and the run length and data volume that suit it.
 
-tiny: every test; seconds on a CPU. small: the default CPU experiments, sized so
-`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation) fits 20
-minutes on two cores and still learns well past the trivial baselines. paper: the paper's
-hyperparameters at the 7B size, for a multi-GPU machine.
+tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
+`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation) on two cores:
+400 steps of batch 16 (~3 epochs of the 40-episode dataset) take the position, hand-joint and
+compact-space errors to about half the trivial baselines' or less; the end-effector rotation
+(small yaw turns that depend on the cube's orientation) stays near the zero-delta baseline at
+this budget. paper: the paper's hyperparameters at the 7B size, for a multi-GPU machine.
 """
 
 from vla_jax.config.registry import Registry
