@@ -2,7 +2,7 @@
 
 tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
 `experiments/run.py --exp ablation_film` (data generation, two arms, evaluation) on two cores:
-400 steps of batch 16 (~3 epochs of the 40-episode dataset) take the position, hand-joint and
+800 steps of batch 16 (~6 epochs of the 40-episode dataset) take the position, hand-joint and
 compact-space errors to about half the trivial baselines' or less; the end-effector rotation
 (small yaw turns that depend on the cube's orientation) stays near the zero-delta baseline at
 this budget. paper: the paper's hyperparameters at the 7B size, for a multi-GPU machine.
@@ -39,11 +39,11 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
     # A hand camera sees the cubes up close (reach, grasp, yaw); the front camera sees the
     # collaborator's gesture.
     "data.cameras": ("hand_left", "front"),
-    "train.steps": 400,
+    "train.steps": 800,
     "train.batch_size": 16,
     "train.log_every": 10,
     "train.eval_every": 0,
-    "train.checkpoint_every": 200,
+    "train.checkpoint_every": 400,
     "train.optimizer.schedule": "cosine",
     "train.optimizer.warmup_steps": 30,
     "train.optimizer.lr": 1e-3,
