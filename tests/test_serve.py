@@ -138,6 +138,7 @@ OBJECT_ARRAY = {protocol.ARRAY_TAG: 1, "dtype": "object", "shape": [1], "data": 
 BAD_REQUESTS = {
     "malformed msgpack": (b"\xc1\x00\x01", protocol.ERROR_MALFORMED, "not valid msgpack"),
     "truncated msgpack": (protocol.pack(_encoded(GOOD))[:-10], protocol.ERROR_MALFORMED, "not valid msgpack"),
+    "deeply nested msgpack": (b"\x91" * 5000 + b"\xc0", protocol.ERROR_MALFORMED, "StackError"),
     "not a map": (msgpack.packb([1, 2, 3]), protocol.ERROR_MALFORMED, "must be a msgpack map"),
     "text frame": ("hello", protocol.ERROR_MALFORMED, "text frame"),
     "unknown type": ({"type": "teleport"}, protocol.ERROR_BAD_REQUEST, "'type' must be one of"),
@@ -275,3 +276,43 @@ def test_robot_interface_plays_chunks_and_switches_prompt_with_the_planner(serve
             want = expected_actions({"images": obs["images"], "proprio": history, "prompt": prompt})[:, t - issued]
             np.testing.assert_array_equal(action, want)
         assert robot.prompts == [config.pass_prompt] and len(robot.timings) == 3
+
+
+def _concurrently(server, prompts, delay_s=0.15):
+    """Client 0 occupies the model with a slow request; the others arrive while it runs."""
+    outcomes = {}
+
+    def send(index, prompt):
+        if index:
+            time.sleep(delay_s)
+        obs = observation(n_worlds=1, seed=index, prompt=prompt)
+        with PolicyClient(server.uri, timeout_s=5) as client:
+            try:
+                outcomes[index] = (client.infer(**obs), expected_actions(obs))
+            except ServerError as exc:
+                outcomes[index] = exc
+
+    threads = [threading.Thread(target=send, args=(i, p)) for i, p in enumerate(prompts)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join(timeout=10)
+    return outcomes
+
+
+def test_requests_waiting_for_the_model_are_batched_into_one_call(server):
+    outcomes = _concurrently(server, ["sleep:0.4", "b", "cc"])
+    assert outcomes[0][0].batch_worlds == 1
+    for index in (1, 2):
+        result, want = outcomes[index]
+        np.testing.assert_array_equal(result.actions, want)
+        assert result.batch_worlds == 2  # both waited behind the slow call and shared the next one
+        assert result.timing["queue_ms"] > 100.0
+
+
+def test_a_request_that_breaks_a_batched_call_fails_alone(server):
+    outcomes = _concurrently(server, ["sleep:0.4", "raise", "cc"])
+    assert isinstance(outcomes[1], ServerError) and outcomes[1].code == protocol.ERROR_INTERNAL
+    result, want = outcomes[2]
+    np.testing.assert_array_equal(result.actions, want)
+    assert result.batch_worlds == 1  # rerun on its own after the batched call failed

@@ -37,6 +37,7 @@ class ServerError(RuntimeError):
 class InferResult:
     actions: np.ndarray  # float32 [W, K, 23] decoded raw actions
     timing: dict  # the server's stages (ms) plus "roundtrip_ms" and "network_ms" measured here
+    batch_worlds: int  # worlds in the server's policy call that answered (other clients' included)
 
 
 class PolicyClient:
@@ -91,7 +92,7 @@ class PolicyClient:
         if reply.get("type") != "actions" or reply.get("id") != request_id:
             raise ServerError("bad_reply", f"expected actions for request {request_id}, got {reply.get('type')} {reply.get('id')}")
         timing = {**reply["timing"], "roundtrip_ms": roundtrip_ms, "network_ms": roundtrip_ms - reply["timing"]["server_ms"]}
-        return InferResult(actions=reply["actions"], timing=timing)
+        return InferResult(actions=reply["actions"], timing=timing, batch_worlds=reply["batch_worlds"])
 
 
 class RobotInterface:

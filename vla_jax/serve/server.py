@@ -1,15 +1,16 @@
 """The model host: serves a StagedPolicy over WebSocket, robust to bad input and many clients.
 
 One asyncio event loop owns the sockets; inference runs on a single worker thread, so the model
-is used by one request at a time (a JAX policy on one device gains nothing from concurrent calls)
-while the loop keeps answering health checks, validating other clients' requests and rejecting
-bad ones. Every bad request gets an error reply naming the problem and the connection stays
+makes one call at a time (a JAX policy on one device gains nothing from concurrent calls) while
+the loop keeps answering health checks, validating other clients' requests and rejecting bad
+ones. Requests that wait while the model is busy are batched along the world axis into the next
+call, which is where throughput under several clients comes from. Every bad request gets an error reply naming the problem and the connection stays
 open; only an oversized message (which cannot be read) or a client over the limit closes it.
 
 Timing in each reply (milliseconds, server side):
   receive_ms    msgpack decode + validation
   queue_ms      waiting for the inference thread (other clients' requests)
-  preprocess_ms, model_ms, decode_ms   the policy's stages
+  preprocess_ms, model_ms, decode_ms   the policy's stages (of the whole batched call)
   server_ms     from the frame's arrival to the reply being ready (sum of the above + overhead)
 The client adds network_ms = its round trip - server_ms (transfer and both sides' encoding).
 """
@@ -40,7 +41,8 @@ class ServerLimits:
     max_message_bytes: int = 16 * 2**20
     max_prompt_chars: int = 256
     max_clients: int = 8
-    max_worlds: int = 8
+    max_worlds: int = 8  # worlds in one request, and in one batched policy call (a power of two
+    # wastes no padding: warm-up compiles the power-of-two batch sizes up to it)
     idle_timeout_s: float = 300.0  # a connection that sends nothing for this long is closed
     inference_timeout_s: float = 30.0  # a request waiting (queue + model) longer gets ERROR_TIMEOUT
     open_timeout_s: float = 10.0  # WebSocket handshake
@@ -56,9 +58,43 @@ def _ms(seconds: float) -> float:
     return round(1e3 * seconds, 3)
 
 
+def warmup_batch_sizes(max_worlds: int) -> list[int]:
+    """Powers of two up to the first >= max_worlds: the batch shapes a padding policy compiles."""
+    sizes = [1]
+    while sizes[-1] < max_worlds:
+        sizes.append(2 * sizes[-1])
+    return sizes
+
+
+@dataclasses.dataclass
+class _Pending:
+    observation: dict
+    submitted: float
+    future: asyncio.Future
+
+    @property
+    def n_worlds(self) -> int:
+        return self.observation["proprio"].shape[0]
+
+
+def _merge(observations: list[dict]) -> dict:
+    """Concatenate validated observations along the world axis W."""
+    cameras = observations[0]["images"].keys()
+    return {
+        "images": {c: np.concatenate([o["images"][c] for o in observations]) for c in cameras},
+        "proprio": np.concatenate([o["proprio"] for o in observations]),
+        "prompt": [p for o in observations for p in o["prompt"]],
+    }
+
+
 class PolicyServer:
     """Serves one policy. ``await server.run(ready)`` warms the policy up, then binds and serves
-    until ``stop``; no connection is accepted before the warm-up has finished."""
+    until ``stop``; no connection is accepted before the warm-up has finished.
+
+    Requests that arrive while the model is busy are batched into one policy call of at most
+    ``limits.max_worlds`` worlds (each reply carries ``batch_worlds``); if a batched call fails,
+    its requests are rerun one by one so only the request that broke the policy gets the error.
+    """
 
     def __init__(self, policy: StagedPolicy, limits: ServerLimits = ServerLimits(), host: str = "127.0.0.1", port: int = 8000):
         self.policy = policy
@@ -70,13 +106,15 @@ class PolicyServer:
         self.clients = 0
         self._executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
         self._stop: asyncio.Event | None = None
+        self._queue: asyncio.Queue[_Pending] | None = None
 
     def warmup(self, repeats: int = 2) -> float:
-        """Compile and run the policy on a dummy observation; returns the last call's seconds."""
-        observation = warmup_observation(self.policy.spec)
-        for _ in range(repeats):
-            start = time.perf_counter()
-            run_policy(self.policy, observation)
+        """Compile and run the policy at every warm-up batch size; returns the last call's seconds."""
+        for n_worlds in warmup_batch_sizes(self.limits.max_worlds):
+            observation = warmup_observation(self.policy.spec, n_worlds)
+            for _ in range(repeats):
+                start = time.perf_counter()
+                run_policy(self.policy, observation)
         return time.perf_counter() - start
 
     def metadata(self) -> dict:
@@ -86,24 +124,29 @@ class PolicyServer:
     async def run(self, ready: threading.Event | None = None) -> None:
         """Warm up, bind (``port=0`` picks a free one, stored back in ``self.port``), serve until ``stop``."""
         self._stop = asyncio.Event()
+        self._queue = asyncio.Queue()
         warm_s = self.warmup()
-        log.info("warmed up: one call takes %.1f ms", 1e3 * warm_s)
-        async with serve(
-            self._handle,
-            self.host,
-            self.port,
-            max_size=self.limits.max_message_bytes,
-            open_timeout=self.limits.open_timeout_s,
-            ping_interval=self.limits.ping_interval_s,
-            ping_timeout=self.limits.ping_interval_s,
-            close_timeout=5.0,
-        ) as server:
-            self.port = server.sockets[0].getsockname()[1]
-            log.info("serving %s on ws://%s:%d", self.policy.spec.model_size, self.host, self.port)
-            if ready is not None:
-                ready.set()
-            await self._stop.wait()
-        self._executor.shutdown(wait=False, cancel_futures=True)
+        log.info("warmed up: a call of %d worlds takes %.1f ms", warmup_batch_sizes(self.limits.max_worlds)[-1], 1e3 * warm_s)
+        batcher = asyncio.create_task(self._batch_loop())
+        try:
+            async with serve(
+                self._handle,
+                self.host,
+                self.port,
+                max_size=self.limits.max_message_bytes,
+                open_timeout=self.limits.open_timeout_s,
+                ping_interval=self.limits.ping_interval_s,
+                ping_timeout=self.limits.ping_interval_s,
+                close_timeout=5.0,
+            ) as server:
+                self.port = server.sockets[0].getsockname()[1]
+                log.info("serving %s on ws://%s:%d", self.policy.spec.model_size, self.host, self.port)
+                if ready is not None:
+                    ready.set()
+                await self._stop.wait()
+        finally:
+            batcher.cancel()
+            self._executor.shutdown(wait=False, cancel_futures=True)
 
     def stop(self) -> None:
         """Ask a running server to stop (call from the server's event loop)."""
@@ -151,22 +194,65 @@ class PolicyServer:
         except protocol.ProtocolError as exc:
             return protocol.error_reply(exc.code, exc.message, request_id)
         validated = time.perf_counter()
-        future = asyncio.get_running_loop().run_in_executor(self._executor, self._infer, observation, validated)
+        pending = _Pending(observation, validated, asyncio.get_running_loop().create_future())
+        self._queue.put_nowait(pending)
         try:
-            actions, timing = await asyncio.wait_for(asyncio.shield(future), self.limits.inference_timeout_s)
+            actions, timing, batch_worlds = await asyncio.wait_for(asyncio.shield(pending.future), self.limits.inference_timeout_s)
         except TimeoutError:
+            pending.future.cancel()  # the batcher skips it if it has not started yet
             return protocol.error_reply(
                 protocol.ERROR_TIMEOUT, f"inference took longer than {self.limits.inference_timeout_s} s", request_id
             )
         except Exception as exc:  # the policy failed on this input; report it and keep serving
-            log.exception("policy failed on request %s", request_id)
+            log.warning("policy failed on request %s: %r", request_id, exc)
             return protocol.error_reply(protocol.ERROR_INTERNAL, f"policy failed: {type(exc).__name__}: {exc}", request_id)
         self.served += 1
         timing = {"receive_ms": _ms(validated - arrived), **timing, "server_ms": _ms(time.perf_counter() - arrived)}
-        return {"type": "actions", "id": request_id, "actions": actions, "timing": timing}
+        return {"type": "actions", "id": request_id, "actions": actions, "timing": timing, "batch_worlds": batch_worlds}
 
-    def _infer(self, observation: dict, submitted: float) -> tuple[np.ndarray, dict]:
+    async def _batch_loop(self) -> None:
+        """Take waiting requests, up to max_worlds worlds, and run them as one policy call."""
+        carry = None
+        while True:
+            batch = [carry if carry is not None else await self._queue.get()]
+            carry = None
+            worlds = batch[0].n_worlds
+            while not self._queue.empty():
+                pending = self._queue.get_nowait()
+                if worlds + pending.n_worlds > self.limits.max_worlds:
+                    carry = pending
+                    break
+                batch.append(pending)
+                worlds += pending.n_worlds
+            batch = [p for p in batch if not p.future.done()]  # timed out while waiting
+            if batch:
+                await self._run_batch(batch)
+
+    async def _run_batch(self, batch: list[_Pending]) -> None:
+        started = time.perf_counter()
+        try:
+            actions, timing = await asyncio.get_running_loop().run_in_executor(
+                self._executor, self._infer, [p.observation for p in batch]
+            )
+        except Exception as exc:
+            if len(batch) > 1:  # rerun one by one so only the request that broke the policy fails
+                for pending in batch:
+                    await self._run_batch([pending])
+            elif not batch[0].future.done():
+                batch[0].future.set_exception(exc)
+            return
+        worlds = sum(p.n_worlds for p in batch)
+        offset = 0
+        for pending in batch:
+            if not pending.future.done():
+                timing_here = {"queue_ms": _ms(started - pending.submitted), **timing}
+                pending.future.set_result((actions[offset : offset + pending.n_worlds], timing_here, worlds))
+            offset += pending.n_worlds
+
+    def _infer(self, observations: list[dict]) -> tuple[np.ndarray, dict]:
+        """Runs on the policy thread: one policy call over the concatenated observations."""
         start = time.perf_counter()
+        observation = _merge(observations) if len(observations) > 1 else observations[0]
         inputs = self.policy.preprocess(observation)
         preprocessed = time.perf_counter()
         outputs = self.policy.model(inputs)
@@ -180,7 +266,6 @@ class PolicyServer:
         if not np.all(np.isfinite(actions)):
             raise RuntimeError("policy returned NaN or infinite actions")
         timing = {
-            "queue_ms": _ms(start - submitted),
             "preprocess_ms": _ms(preprocessed - start),
             "model_ms": _ms(modelled - preprocessed),
             "decode_ms": _ms(decoded - modelled),
