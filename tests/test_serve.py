@@ -26,7 +26,8 @@ R, H, K, A = 8, 2, 4, 23
 class EchoPolicy:
     """actions[w, k] = proprio[w, -1] + (k + 1) * mean(front image) / 255 + 0.001 * len(prompt).
 
-    Prompt "raise" makes the model raise; prompt "sleep:S" makes it take S seconds.
+    Prompt "raise" makes the model raise; "sleep:S" makes it take S seconds; "untokenizable" is
+    rejected by preprocessing as invalid input.
     """
 
     spec = protocol.PolicySpec(
@@ -35,6 +36,8 @@ class EchoPolicy:
     )
 
     def preprocess(self, observations):
+        if "untokenizable" in observations["prompt"]:
+            raise protocol.ProtocolError(protocol.ERROR_BAD_OBSERVATION, "prompt has 99 tokens; the model takes at most 32")
         brightness = observations["images"]["front"].reshape(len(observations["prompt"]), -1).mean(-1) / 255.0
         return observations["proprio"][:, -1], brightness, observations["prompt"]
 
@@ -187,6 +190,8 @@ def test_policy_failure_and_timeout_are_reported_and_serving_goes_on(server):
             client.infer(**_with(GOOD, prompt="raise"))
         with pytest.raises(ServerError, match="timeout: inference took longer than 1.0 s"):
             client.infer(**_with(GOOD, prompt="sleep:1.3"))
+        with pytest.raises(ServerError, match="bad_observation: prompt has 99 tokens"):
+            client.infer(**_with(GOOD, prompt="untokenizable"))
         np.testing.assert_array_equal(client.infer(**GOOD).actions, expected_actions(GOOD))
 
 

@@ -128,7 +128,8 @@ class RobotInterface:
         self.t = 0
 
     def step(self, images: dict[str, np.ndarray], state: np.ndarray, ee_height, grasped) -> np.ndarray:
-        """One control step: images camera -> uint8 [W, R, R, 3], raw state [W, 23]; returns [W, 23]."""
+        """One control step: images camera -> uint8 [W, R, R, 3] (at least the model's cameras),
+        raw state [W, 23], hand height [W] (metres, world z) and grasp flags [W]; returns [W, 23]."""
         state = np.asarray(state, np.float32).reshape(self.n_worlds, self.spec.action_dim)
         if self.t == 0:  # the history repeats the first frame, as training pads an episode's start
             self.history = np.repeat(state[:, None], self.spec.proprio_history, axis=1)  # [W, H, 23]
@@ -137,7 +138,8 @@ class RobotInterface:
         self.planner_state, self.prompts = planner.update(self.planner_config, self.planner_state, ee_height, grasped)
         if self.broker.needs_chunk(self.t):
             prompt = self.fixed_prompt if self.fixed_prompt is not None else self.prompts
-            result = self.client.infer(images, self.history, prompt)
+            # the robot may have more cameras than the model reads; send only the model's
+            result = self.client.infer({c: images[c] for c in self.spec.cameras}, self.history, prompt)
             self.timings.append(result.timing)
             self.broker.add_chunk(self.t, result.actions)
         action = self.broker.action(self.t)

@@ -203,6 +203,8 @@ class PolicyServer:
             return protocol.error_reply(
                 protocol.ERROR_TIMEOUT, f"inference took longer than {self.limits.inference_timeout_s} s", request_id
             )
+        except protocol.ProtocolError as exc:  # the policy found the input invalid (e.g. a prompt too long in tokens)
+            return protocol.error_reply(exc.code, exc.message, request_id)
         except Exception as exc:  # the policy failed on this input; report it and keep serving
             log.warning("policy failed on request %s: %r", request_id, exc)
             return protocol.error_reply(protocol.ERROR_INTERNAL, f"policy failed: {type(exc).__name__}: {exc}", request_id)
