@@ -1,0 +1,146 @@
+"""Closed-loop results: per-episode outcomes, success rates with Wilson 95 % intervals, time to
+success and the failure categories, and their flat column schema for experiment tables.
+
+Column schema (``flat_metrics``), one group per task and scope, where scope is ``all`` (every
+collaborator's episodes pooled) or a collaborator's name:
+
+    closed_loop/<task>/<scope>/success_rate       successes / episodes
+    closed_loop/<task>/<scope>/success_ci_low     Wilson 95 % interval, lower end
+    closed_loop/<task>/<scope>/success_ci_high    Wilson 95 % interval, upper end
+    closed_loop/<task>/<scope>/episodes           number of episodes
+    closed_loop/<task>/<scope>/time_to_success_s  mean simulated seconds to success (NaN: none)
+    closed_loop/<task>/<scope>/<failure>_rate     fraction of episodes ending in that failure,
+                                                  <failure> in wrong_cube, dropped, never_grasped,
+                                                  timed_out (tasks.FAILURES without "none")
+
+A prefix (the policy's name, for baselines) may stand before ``closed_loop``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from vla_jax.sim.tasks import FAILURES
+
+Z_95 = 1.959963984540054  # the standard normal's 97.5 % quantile
+FAILURE_NAMES = FAILURES[1:]  # FAILURES[0] is "none"
+
+
+def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (Wilson 1927): the set of p whose normal
+    test does not reject ``successes`` out of ``n``. Unlike the normal (Wald) interval it stays
+    inside [0, 1] and is not degenerate at 0 or n successes, which small batches often give."""
+    if n < 1 or not 0 <= successes <= n:
+        raise ValueError(f"wilson_interval: need 0 <= successes <= n and n >= 1, got {successes} of {n}")
+    p = successes / n
+    z2 = z * z
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = z / (1 + z2 / n) * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+@dataclasses.dataclass(frozen=True)
+class Outcomes:
+    """Per-episode outcomes of W worlds, frozen at the step each world finished.
+
+    success: bool [W]; failure: int [W] index into tasks.FAILURES (0 after a success);
+    end_time: float [W] simulated seconds at which the episode finished (the success time for a
+    success); collaborator: [W] the collaborator's name per episode.
+    """
+
+    success: np.ndarray
+    failure: np.ndarray
+    end_time: np.ndarray
+    collaborator: np.ndarray
+
+    def __post_init__(self):
+        n = self.success.shape[0]
+        for field in ("failure", "end_time", "collaborator"):
+            if getattr(self, field).shape != (n,):
+                raise ValueError(f"Outcomes.{field}: expected shape ({n},), got {getattr(self, field).shape}")
+        if np.any(self.success & (self.failure != 0)):
+            raise ValueError("Outcomes: an episode cannot both succeed and fail")
+
+    @staticmethod
+    def concatenate(parts: list["Outcomes"]) -> "Outcomes":
+        return Outcomes(*(np.concatenate([getattr(p, f.name) for p in parts]) for f in dataclasses.fields(Outcomes)))
+
+    def select(self, collaborator: str) -> "Outcomes":
+        keep = self.collaborator == collaborator
+        return Outcomes(self.success[keep], self.failure[keep], self.end_time[keep], self.collaborator[keep])
+
+
+@dataclasses.dataclass(frozen=True)
+class Summary:
+    episodes: int
+    successes: int
+    success_rate: float
+    ci_low: float
+    ci_high: float
+    time_to_success_s: float  # mean over the successes; NaN when there are none
+    failures: dict[str, int]  # count per failure category (FAILURE_NAMES)
+
+    def as_dict(self) -> dict[str, float]:
+        out = {
+            "success_rate": self.success_rate,
+            "success_ci_low": self.ci_low,
+            "success_ci_high": self.ci_high,
+            "episodes": float(self.episodes),
+            "time_to_success_s": self.time_to_success_s,
+        }
+        out.update({f"{name}_rate": count / self.episodes for name, count in self.failures.items()})
+        return out
+
+
+def summarize(outcomes: Outcomes) -> Summary:
+    n = int(outcomes.success.shape[0])
+    wins = int(outcomes.success.sum())
+    low, high = wilson_interval(wins, n)
+    counts = np.bincount(outcomes.failure.astype(np.int64), minlength=len(FAILURES))
+    return Summary(
+        episodes=n,
+        successes=wins,
+        success_rate=wins / n,
+        ci_low=low,
+        ci_high=high,
+        time_to_success_s=float(outcomes.end_time[outcomes.success].mean()) if wins else math.nan,
+        failures={name: int(counts[i + 1]) for i, name in enumerate(FAILURE_NAMES)},
+    )
+
+
+def summaries(outcomes: Outcomes) -> dict[str, Summary]:
+    """{"all": pooled, <collaborator>: that collaborator's episodes} (collaborators sorted)."""
+    scopes = {"all": summarize(outcomes)}
+    for name in sorted(set(outcomes.collaborator.tolist())):
+        scopes[name] = summarize(outcomes.select(name))
+    return scopes
+
+
+def flat_metrics(task: str, outcomes: Outcomes, prefix: str = "") -> dict[str, float]:
+    """The column schema of the module docstring for one task's outcomes."""
+    head = f"{prefix}/closed_loop" if prefix else "closed_loop"
+    return {
+        f"{head}/{task}/{scope}/{key}": value
+        for scope, summary in summaries(outcomes).items()
+        for key, value in summary.as_dict().items()
+    }
+
+
+def format_table(rows: dict[str, dict[str, Summary]]) -> str:
+    """A markdown table of ``{row label: summaries(...)}``: success with its interval per scope."""
+    scopes = sorted({scope for by_scope in rows.values() for scope in by_scope}, key=lambda s: (s != "all", s))
+    lines = ["| policy | " + " | ".join(f"success ({s})" for s in scopes) + " | time to success (all) | failures (all) |",
+             "| --- |" + " --- |" * (len(scopes) + 2)]
+    for label, by_scope in rows.items():
+        cells = []
+        for scope in scopes:
+            s = by_scope.get(scope)
+            cells.append("" if s is None else f"{s.success_rate:.2f} [{s.ci_low:.2f}, {s.ci_high:.2f}] (n={s.episodes})")
+        pooled = by_scope["all"]
+        time = "" if math.isnan(pooled.time_to_success_s) else f"{pooled.time_to_success_s:.1f} s"
+        failures = ", ".join(f"{k} {v}" for k, v in pooled.failures.items() if v) or "none"
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {time} | {failures} |")
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,58 @@
+"""mp4 videos of evaluation episodes: the four camera views tiled 2 x 2, written with OpenCV.
+
+Tiles, in the camera order of docs/ARCHITECTURE.md: ``hand_left | hand_right`` over
+``front | top``, each labelled with its camera's name, and a caption line under them (task,
+world, outcome). Frames are RGB uint8 as the renderer gives them; OpenCV writes BGR.
+"""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+
+from vla_jax.sim.scene import CAMERAS
+
+FOURCC = "mp4v"  # MPEG-4 part 2: the codec every opencv-python build can write without FFmpeg extras
+CAPTION_PX = 18
+
+
+def _label(image: np.ndarray, text: str, origin: tuple[int, int]) -> None:
+    cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.35, (255, 255, 255), 1, cv2.LINE_AA)
+
+
+def tile_views(views: np.ndarray, caption: str = "") -> np.ndarray:
+    """Four camera images uint8 [4, H, W, 3] -> one RGB frame uint8 [2H + CAPTION_PX, 2W, 3]."""
+    if views.ndim != 4 or views.shape[0] != len(CAMERAS) or views.shape[-1] != 3 or views.dtype != np.uint8:
+        raise ValueError(f"tile_views: expected uint8 [{len(CAMERAS)}, H, W, 3] camera images, got {views.dtype} {views.shape}")
+    height, width = views.shape[1:3]
+    frame = np.zeros((2 * height + CAPTION_PX, 2 * width, 3), np.uint8)
+    for index, (name, view) in enumerate(zip(CAMERAS, views)):
+        row, col = divmod(index, 2)
+        tile = np.ascontiguousarray(view)
+        _label(tile, name, (3, 11))
+        frame[row * height:(row + 1) * height, col * width:(col + 1) * width] = tile
+    if caption:
+        _label(frame, caption, (3, 2 * height + CAPTION_PX - 5))
+    return frame
+
+
+def write_mp4(path: str | os.PathLike, frames: list[np.ndarray], fps: float) -> str:
+    """Writes RGB frames uint8 [H, W, 3] (all the same size) to an mp4 file; returns its path."""
+    if not frames:
+        raise ValueError(f"write_mp4: no frames for {path}")
+    path = os.fspath(path)
+    height, width = frames[0].shape[:2]
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*FOURCC), fps, (width, height))
+    if not writer.isOpened():
+        raise RuntimeError(f"write_mp4: OpenCV could not open {path} for writing with the {FOURCC!r} codec")
+    try:
+        for frame in frames:
+            if frame.shape[:2] != (height, width):
+                raise ValueError(f"write_mp4: frame of shape {frame.shape} in a {height}x{width} video ({path})")
+            writer.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    finally:
+        writer.release()
+    return path
