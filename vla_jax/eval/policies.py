@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vla_jax.actions import normalize as norm
+from vla_jax.actions.normalize import normalize
 from vla_jax.actions.codec import ActionCodec
 from vla_jax.serve.policy import StagedPolicy, run_policy
 from vla_jax.sim.env import Env, State
@@ -108,7 +108,7 @@ class MeanActionPolicy:
     def __init__(self, stats: dict, chunk: int = 16, n_components: int = 4, normalization: str = "bounds"):
         self.chunk = chunk
         codec = ActionCodec.from_stats(stats, "compact", n_components, normalization)
-        mean = norm.normalize(jnp.asarray(codec.stats.mean), codec.stats, normalization)  # [A]
+        mean = normalize(jnp.asarray(codec.stats.mean), codec.stats, normalization)  # [A]
 
         def decode(state):  # current states [W, 23] -> raw chunks [W, K, 23]
             return codec.decode(jnp.broadcast_to(mean, (state.shape[0], chunk, codec.dim)), state)
