@@ -1,0 +1,108 @@
+"""A trained VLA checkpoint as a StagedPolicy: the training transforms, the merged model, the codec.
+
+The three stages are exactly what training did, in order (docs/ARCHITECTURE.md, Policy):
+  preprocess  the shared ``vla_jax.data.transforms.ObservationTransform`` (resize, normalise per
+              encoder, tokenise to the training prompt length), padded along W to a power of two
+              so a handful of compiled shapes serve any number of worlds;
+  model       ``vla.apply`` with LoRA merged into the kernels once at load time (the base
+              model's cost; ``merge_lora`` is exact up to rounding), hand head off;
+  decode      the checkpoint's ``ActionCodec`` (dataset statistics, PCA) from normalised model
+              actions to raw 23-D actions, relative to the current state ``proprio[:, -1]``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vla_jax.actions.codec import ActionCodec
+from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT
+from vla_jax.data.tokenizer import ByteTokenizer, tokenize
+from vla_jax.data.transforms import ObservationTransform
+from vla_jax.models import vla
+from vla_jax.models.lora import merge_lora
+from vla_jax.serve import protocol
+
+MODEL_KEYS = ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio")
+
+
+def _padded_size(n: int) -> int:
+    return 1 << (n - 1).bit_length()
+
+
+def _pad_worlds(array: np.ndarray, size: int) -> np.ndarray:
+    """Repeat the last world to ``size`` worlds (padding rows are computed and dropped)."""
+    if array.shape[0] == size:
+        return array
+    return np.concatenate([array, np.repeat(array[-1:], size - array.shape[0], axis=0)])
+
+
+class CheckpointPolicy:
+    """Serves ``params`` of ``model_config`` with the run's transform and codec.
+
+    cameras: the model's cameras, in the order of its image axis N (the run's data.cameras).
+    """
+
+    def __init__(
+        self,
+        model_config: vla.VLAConfig,
+        params: dict,
+        codec: ActionCodec,
+        transform: ObservationTransform,
+        cameras: tuple[str, ...],
+        model_size: str,
+        prompts: tuple[str, ...] = (PICK_PROMPT, PASS_PROMPT),
+    ):
+        if codec.dim != model_config.action_dim:
+            raise ValueError(f"CheckpointPolicy: codec dimension {codec.dim} != model action_dim {model_config.action_dim}")
+        if transform.image_size != model_config.image_size:
+            raise ValueError(f"CheckpointPolicy: transform image size {transform.image_size} != model {model_config.image_size}")
+        merged = jax.device_put(merge_lora(params, model_config.lora))
+        self.params = merged
+        self.transform = transform
+        self.cameras = tuple(cameras)
+        self._forward = jax.jit(
+            lambda p, batch: vla.apply(p, batch, model_config, train=False, hand_head=False)[0]["actions"]
+        )
+        self._decode = jax.jit(lambda c, actions, state: c.decode(actions, state))
+        self._codec = codec
+        self.spec = protocol.PolicySpec(
+            cameras=self.cameras,
+            image_size=model_config.image_size,
+            proprio_history=model_config.proprio_history,
+            action_chunk=model_config.chunk,
+            action_dim=23,
+            prompts=tuple(prompts),
+            model_size=model_size,
+            n_params=int(sum(x.size for x in jax.tree.leaves(merged))),
+        )
+
+    def preprocess(self, observations: dict) -> dict:
+        """Validated observations [W] -> the model batch, padded to a power of two worlds."""
+        prompts = observations["prompt"]
+        for prompt in prompts:
+            n_tokens = len(self.transform.tokenizer.encode(prompt))
+            if n_tokens > self.transform.max_prompt_len:
+                raise protocol.ProtocolError(
+                    protocol.ERROR_BAD_OBSERVATION,
+                    f"'prompt' {prompt!r} has {n_tokens} tokens; the model takes at most {self.transform.max_prompt_len}",
+                )
+        n_worlds = len(prompts)
+        images = [[observations["images"][c][w] for c in self.cameras] for w in range(n_worlds)]
+        batch = self.transform.batch(images, prompts, observations["proprio"])
+        size = _padded_size(n_worlds)
+        return {k: _pad_worlds(batch[k], size) for k in MODEL_KEYS}
+
+    def model(self, inputs: dict) -> jax.Array:
+        """Normalised actions [W_padded, K, A], computed (blocks until the device is done)."""
+        return self._forward(self.params, inputs).block_until_ready()
+
+    def decode(self, outputs: jax.Array, observations: dict) -> np.ndarray:
+        """Raw actions float32 [W, K, 23] relative to each world's current state."""
+        state = observations["proprio"][:, -1]
+        n_worlds = state.shape[0]
+        raw = self._decode(self._codec, outputs, jnp.asarray(_pad_worlds(state, outputs.shape[0])))
+        return np.asarray(raw, np.float32)[:n_worlds]
