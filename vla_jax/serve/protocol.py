@@ -14,7 +14,7 @@ Messages (every one a msgpack map with a "type"):
     {"type": "metadata"}                           {"type": "metadata", **PolicySpec fields, "limits": {...}}
     {"type": "infer", "id": int,                   {"type": "actions", "id", "actions": float32 [W, K, 23],
      "observation": {                               "timing": {"receive_ms", "queue_ms", "preprocess_ms",
-       "images": {camera: uint8 [W, R, R, 3]},                 "model_ms", "decode_ms", "server_ms"}}
+       "images": {camera: uint8 [W, h, w, 3]},                 "model_ms", "decode_ms", "server_ms"}}
        "proprio": float32 [W, H, 23],
        "prompt": str or [W] str}}
     anything invalid                               {"type": "error", "id" (if known), "error": code, "message"}
@@ -117,7 +117,11 @@ def error_reply(code: str, message: str, request_id: Any = None) -> dict:
 
 @dataclasses.dataclass(frozen=True)
 class PolicySpec:
-    """What a served policy expects and returns; sent as the metadata message."""
+    """What a served policy expects and returns; sent as the metadata message.
+
+    image_size is the model's input resolution R: images of any size are resized to R x R by the
+    training transform on the server.
+    """
 
     cameras: tuple[str, ...]
     image_size: int
@@ -196,12 +200,14 @@ def validate_observation(observation: Any, spec: PolicySpec, max_worlds: int, ma
         raise ProtocolError(
             ERROR_BAD_OBSERVATION, f"'images' must hold exactly cameras {list(spec.cameras)}; missing {missing}, unknown {unknown}"
         )
-    image_shape = (n_worlds, spec.image_size, spec.image_size, 3)
     for camera in spec.cameras:
         image = images[camera]
-        if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.shape != image_shape:
+        # Any resolution: the policy resizes with the training transform (sending the camera's
+        # native frames keeps the preprocessing identical to training's).
+        ok = isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 4
+        if not (ok and image.shape[0] == n_worlds and image.shape[3] == 3 and min(image.shape[1:3]) >= 1):
             got = f"{image.dtype} {list(image.shape)}" if isinstance(image, np.ndarray) else type(image).__name__
-            raise ProtocolError(ERROR_BAD_OBSERVATION, f"'images.{camera}' must be uint8 {list(image_shape)}, got {got}")
+            raise ProtocolError(ERROR_BAD_OBSERVATION, f"'images.{camera}' must be uint8 [{n_worlds}, height, width, 3], got {got}")
 
     prompts = [prompt] * n_worlds if isinstance(prompt, str) else prompt
     if not isinstance(prompts, list) or len(prompts) != n_worlds or not all(isinstance(p, str) for p in prompts):

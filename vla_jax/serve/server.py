@@ -76,6 +76,10 @@ class _Pending:
     def n_worlds(self) -> int:
         return self.observation["proprio"].shape[0]
 
+    @property
+    def image_sizes(self) -> tuple:
+        return tuple(image.shape[1:] for image in self.observation["images"].values())
+
 
 def _merge(observations: list[dict]) -> dict:
     """Concatenate validated observations along the world axis W."""
@@ -213,7 +217,8 @@ class PolicyServer:
         return {"type": "actions", "id": request_id, "actions": actions, "timing": timing, "batch_worlds": batch_worlds}
 
     async def _batch_loop(self) -> None:
-        """Take waiting requests, up to max_worlds worlds, and run them as one policy call."""
+        """Take waiting requests (in arrival order, up to max_worlds worlds, same image sizes) and
+        run them as one policy call."""
         carry = None
         while True:
             batch = [carry if carry is not None else await self._queue.get()]
@@ -221,7 +226,8 @@ class PolicyServer:
             worlds = batch[0].n_worlds
             while not self._queue.empty():
                 pending = self._queue.get_nowait()
-                if worlds + pending.n_worlds > self.limits.max_worlds:
+                # images of another resolution cannot share the call's arrays
+                if worlds + pending.n_worlds > self.limits.max_worlds or pending.image_sizes != batch[0].image_sizes:
                     carry = pending
                     break
                 batch.append(pending)
