@@ -66,9 +66,9 @@ def server():
         yield running
 
 
-def observation(n_worlds=1, seed=0, prompt=planner.PICK_PROMPT):
+def observation(n_worlds=1, seed=0, prompt=planner.PICK_PROMPT, size=R):
     rng = np.random.default_rng(seed)
-    images = {c: rng.integers(0, 256, (n_worlds, R, R, 3), dtype=np.uint8) for c in CAMERAS}
+    images = {c: rng.integers(0, 256, (n_worlds, size, size + 1, 3), dtype=np.uint8) for c in CAMERAS}
     proprio = rng.normal(size=(n_worlds, H, A)).astype(np.float32)
     return {"images": images, "proprio": proprio, "prompt": prompt}
 
@@ -287,14 +287,14 @@ def test_robot_interface_plays_chunks_and_switches_prompt_with_the_planner(serve
         assert robot.prompts == [config.pass_prompt] and len(robot.timings) == 3
 
 
-def _concurrently(server, prompts, delay_s=0.15):
+def _concurrently(server, prompts, delay_s=0.15, sizes=None):
     """Client 0 occupies the model with a slow request; the others arrive while it runs."""
     outcomes = {}
 
     def send(index, prompt):
         if index:
             time.sleep(delay_s)
-        obs = observation(n_worlds=1, seed=index, prompt=prompt)
+        obs = observation(n_worlds=1, seed=index, prompt=prompt, size=sizes[index] if sizes else R)
         with PolicyClient(server.uri, timeout_s=5) as client:
             try:
                 outcomes[index] = (client.infer(**obs), expected_actions(obs))
@@ -317,6 +317,14 @@ def test_requests_waiting_for_the_model_are_batched_into_one_call(server):
         np.testing.assert_array_equal(result.actions, want)
         assert result.batch_worlds == 2  # both waited behind the slow call and shared the next one
         assert result.timing["queue_ms"] > 100.0
+
+
+def test_requests_with_different_image_sizes_are_not_batched_together(server):
+    outcomes = _concurrently(server, ["sleep:0.4", "b", "cc"], sizes=[R, R, 2 * R])
+    for index in (1, 2):
+        result, want = outcomes[index]
+        np.testing.assert_array_equal(result.actions, want)
+        assert result.batch_worlds == 1
 
 
 def test_a_request_that_breaks_a_batched_call_fails_alone(server):
