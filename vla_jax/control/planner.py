@@ -32,13 +32,15 @@ PHASE_PASS = 1
 class PlannerConfig:
     """Thresholds and prompts of the pick-then-pass planner.
 
-    lift_height: end-effector (hand) height in metres, world frame (z up), above which a grasped
-      cube counts as picked up.
+    lift_height: end-effector (tool centre point) height in metres, world frame (z up, the table
+      top at z = 0), above which a grasped cube counts as picked up. The default sits between
+      the grasp height (the cube's centre, 0.025 m) and where the scripted teleoperator lifts
+      the hand after every pick (0.26 m, ``vla_jax.sim.teleop.LIFT_Z``), with margin both ways.
     """
 
     pick_prompt: str = PICK_PROMPT
     pass_prompt: str = PASS_PROMPT
-    lift_height: float = 0.25
+    lift_height: float = 0.18
 
     def __post_init__(self):
         if not np.isfinite(self.lift_height):
