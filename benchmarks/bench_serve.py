@@ -100,7 +100,7 @@ def main() -> None:
     parser.add_argument("--requests", type=int, default=200)
     parser.add_argument("--clients", default="1,2,4,8")
     parser.add_argument("--throughput-requests", type=int, default=30, help="requests per client in the throughput runs")
-    parser.add_argument("--out", default="benchmarks/results/bench_serve.json")
+    parser.add_argument("--out", default="runs/bench/bench_serve.json")
     parser.add_argument("--start-timeout", type=float, default=600.0)
     args = parser.parse_args()
 
