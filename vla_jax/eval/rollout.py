@@ -56,7 +56,7 @@ class RolloutConfig:
     chunking: ChunkingConfig = ChunkingConfig()
     planner: rule_planner.PlannerConfig = rule_planner.PlannerConfig()
     render_size: int = 128
-    grasp_distance: float = 0.03
+    grasp_distance: float = 0.05
     max_steps: int = 0
     videos: int = 0
     video_dir: str | None = None

@@ -1,0 +1,84 @@
+"""Closed-loop evaluation as experiments call it: a trained checkpoint (or any policy) over tasks
+and collaborators, returned as flat metrics in the column schema of ``vla_jax.eval.results``,
+plus the ceiling and floor policies scored on the very same episodes.
+
+The experiment runner writes ``evaluate_checkpoint``'s dict as ``<run>/evaluation/closed_loop.json``
+(every file there becomes columns of results.md) and ``baseline_metrics`` into the experiment's
+baselines, so each table shows where an arm sits between the scripted teleoperator and doing
+nothing. Tasks with two prompts (``pick_then_pass``, the long-horizon task) are driven by the
+rule-based planner inside ``evaluate``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+from vla_jax.eval.policies import HoldStillPolicy, MeanActionPolicy, Policy, ScriptedPolicy, TrainedPolicy
+from vla_jax.eval.rollout import RolloutConfig, evaluate
+from vla_jax.sim import tasks as sim_tasks
+
+CLOSED_LOOP_FILE = "closed_loop"  # <run>/evaluation/closed_loop.json
+
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopConfig:
+    """Which episodes an experiment evaluates closed loop (the same for every arm and baseline).
+
+    n_worlds: episodes per (task, collaborator); 0 switches closed-loop evaluation off.
+    """
+
+    tasks: tuple[str, ...] = ("pick",)
+    collaborators: tuple[str, ...] = ("A",)
+    n_worlds: int = 8
+    seed: int = 0
+    rollout: RolloutConfig = RolloutConfig()
+
+    def __post_init__(self):
+        for task in self.tasks:
+            sim_tasks.get_task(task)  # a clear error for an unknown task name
+        if self.n_worlds < 0:
+            raise ValueError(f"ClosedLoopConfig.n_worlds must be >= 0 (0: off), got {self.n_worlds}")
+
+
+def evaluate_policy(policy: Policy, config: ClosedLoopConfig, prefix: str = "", progress: bool = False) -> dict[str, float]:
+    """Flat metrics of one policy over every task of the config."""
+    metrics: dict[str, float] = {}
+    for task in config.tasks:
+        result = evaluate(policy, task, config.n_worlds, config.collaborators, config.seed, config.rollout, progress)
+        metrics.update(result.metrics(prefix))
+    return metrics
+
+
+def evaluate_checkpoint(
+    checkpoint_dir: str | os.PathLike,
+    config: ClosedLoopConfig = ClosedLoopConfig(),
+    step: int | None = None,
+    progress: bool = False,
+) -> dict[str, float]:
+    """Closed-loop metrics of a training run's checkpoint (the latest step unless ``step``).
+
+    The checkpoint is served exactly as the model host serves it (``CheckpointPolicy.load``:
+    training transforms, merged model, the checkpoint's codec and dataset statistics).
+    """
+    # Imported here: loading a checkpoint pulls in the model and orbax, which baselines don't need.
+    from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+
+    policy = TrainedPolicy(CheckpointPolicy.load(os.fspath(checkpoint_dir), step=step))
+    return evaluate_policy(policy, config, progress=progress)
+
+
+def baseline_policies(stats: dict, chunk: int = 16, n_components: int = 4, normalization: str = "bounds") -> dict[str, Policy]:
+    """The ceiling and the floors every table shows: {"scripted", "hold still", "mean action"}."""
+    return {
+        "scripted": ScriptedPolicy(),
+        "hold still": HoldStillPolicy(chunk),
+        "mean action": MeanActionPolicy(stats, chunk, n_components, normalization),
+    }
+
+
+def baseline_metrics(stats: dict, config: ClosedLoopConfig, chunk: int = 16, n_components: int = 4,
+                     normalization: str = "bounds", progress: bool = False) -> dict[str, dict[str, float]]:
+    """{baseline name: flat metrics} on the same episodes as the arms (same seed, worlds, tasks)."""
+    policies = baseline_policies(stats, chunk, n_components, normalization)
+    return {name: evaluate_policy(policy, config, progress=progress) for name, policy in policies.items()}
