@@ -20,6 +20,8 @@ import pathlib
 import platform
 import time
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; must precede the first mujoco import
+
 import jax
 import numpy as np
 
@@ -53,7 +55,7 @@ def small_policy(seed: int = 0) -> TrainedPolicy:
     config = sizes.get_config("small")
     params = vla.init(jax.random.key(seed), config)
     codec = ActionCodec.from_stats(random_stats(seed), "compact", config.action_dim - 6)
-    transform = ObservationTransform(config.image_size, 32, ByteTokenizer())
+    transform = ObservationTransform(config.image_size, 48, ByteTokenizer())  # the pick prompt is 43 byte tokens
     return TrainedPolicy(CheckpointPolicy(config, params, codec, transform, CAMERAS, "small"), name="small")
 
 

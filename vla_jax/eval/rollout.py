@@ -80,7 +80,7 @@ class EvalResult:
     policy: str
     outcomes: Outcomes
     prompt_switch_time: np.ndarray  # float [W total], simulated s of the planner's switch; NaN if none
-    timing: dict[str, float]  # render_s, policy_s, physics_s, control_steps, world_steps
+    timing: dict[str, float]  # reset_s, render_s, policy_s, physics_s, control_steps, world_steps
     videos: tuple[str, ...]
 
     def summaries(self):
@@ -125,7 +125,7 @@ class _Clock:
     """Accumulates seconds per part of the loop."""
 
     def __init__(self):
-        self.seconds = {"render_s": 0.0, "policy_s": 0.0, "physics_s": 0.0}
+        self.seconds = {"reset_s": 0.0, "render_s": 0.0, "policy_s": 0.0, "physics_s": 0.0}
 
     def timed(self, part, fn, *args):
         start = time.perf_counter()
@@ -141,7 +141,7 @@ def _rollout(policy: Policy, env: Env, keys: jax.Array, config: RolloutConfig, c
     two_prompts = len(env.task.prompts) > 1
     if two_prompts and tuple(env.task.prompts) != config.planner.prompts:
         raise ValueError(f"RolloutConfig.planner: prompts {config.planner.prompts} differ from task {env.task.name!r}'s {env.task.prompts}")
-    state = clock.timed("physics_s", env.reset, keys)
+    state = clock.timed("reset_s", env.reset, keys)
     policy.reset(env, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), state)
     broker = ChunkBroker(config.chunking, n_worlds, policy.chunk, RAW_DIM)
     plan = rule_planner.initial_state(n_worlds)
