@@ -22,7 +22,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; must precede t
 from vla_jax.data.stats import read_stats
 from vla_jax.eval.policies import HoldStillPolicy, MeanActionPolicy, ScriptedPolicy
 from vla_jax.eval.results import format_table
-from vla_jax.eval.rollout import RolloutConfig, evaluate
+from vla_jax.eval.config import RolloutConfig
+from vla_jax.eval.rollout import evaluate
 
 
 def main():

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from vla_jax.eval.policies import ScriptedPolicy
-from vla_jax.eval.rollout import RolloutConfig, evaluate
+from vla_jax.eval.config import RolloutConfig
+from vla_jax.eval.rollout import evaluate
 
 pytestmark = pytest.mark.slow
 

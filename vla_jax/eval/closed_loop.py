@@ -11,38 +11,19 @@ rule-based planner inside ``evaluate``.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
+from vla_jax.eval.config import ClosedLoopConfig
 from vla_jax.eval.policies import HoldStillPolicy, MeanActionPolicy, Policy, ScriptedPolicy, TrainedPolicy
-from vla_jax.eval.rollout import RolloutConfig, evaluate
-from vla_jax.sim import tasks as sim_tasks
+from vla_jax.eval.rollout import evaluate
 
 CLOSED_LOOP_FILE = "closed_loop"  # <run>/evaluation/closed_loop.json
 
 
-@dataclasses.dataclass(frozen=True)
-class ClosedLoopConfig:
-    """Which episodes an experiment evaluates closed loop (the same for every arm and baseline).
-
-    n_worlds: episodes per (task, collaborator); 0 switches closed-loop evaluation off.
-    """
-
-    tasks: tuple[str, ...] = ("pick",)
-    collaborators: tuple[str, ...] = ("A",)
-    n_worlds: int = 8
-    seed: int = 0
-    rollout: RolloutConfig = RolloutConfig()
-
-    def __post_init__(self):
-        for task in self.tasks:
-            sim_tasks.get_task(task)  # a clear error for an unknown task name
-        if self.n_worlds < 0:
-            raise ValueError(f"ClosedLoopConfig.n_worlds must be >= 0 (0: off), got {self.n_worlds}")
-
-
 def evaluate_policy(policy: Policy, config: ClosedLoopConfig, prefix: str = "", progress: bool = False) -> dict[str, float]:
     """Flat metrics of one policy over every task of the config."""
+    if not config.tasks or not config.collaborators:
+        raise ValueError(f"ClosedLoopConfig: tasks and collaborators must be named (or resolved from the run), got {config.tasks}, {config.collaborators}")
     metrics: dict[str, float] = {}
     for task in config.tasks:
         result = evaluate(policy, task, config.n_worlds, config.collaborators, config.seed, config.rollout, progress)
@@ -52,7 +33,7 @@ def evaluate_policy(policy: Policy, config: ClosedLoopConfig, prefix: str = "", 
 
 def evaluate_checkpoint(
     checkpoint_dir: str | os.PathLike,
-    config: ClosedLoopConfig = ClosedLoopConfig(),
+    config: ClosedLoopConfig,
     step: int | None = None,
     progress: bool = False,
 ) -> dict[str, float]:

@@ -30,7 +30,8 @@ import numpy as np
 import tqdm
 
 from vla_jax.control import planner as rule_planner
-from vla_jax.control.chunking import ChunkBroker, ChunkingConfig
+from vla_jax.control.chunking import ChunkBroker
+from vla_jax.eval.config import RolloutConfig
 from vla_jax.eval.policies import RAW_DIM, Policy
 from vla_jax.eval.results import Outcomes, flat_metrics, summaries
 from vla_jax.eval.video import tile_views, write_mp4
@@ -38,38 +39,6 @@ from vla_jax.sim import tasks
 from vla_jax.sim.env import Env, State, make_env
 from vla_jax.sim.render import SceneRenderer
 from vla_jax.sim.scene import CAMERAS
-
-
-@dataclasses.dataclass(frozen=True)
-class RolloutConfig:
-    """How the closed loop runs.
-
-    engine: "mujoco" (C engine, CPU), "mjx", or None for "mjx" on a GPU and "mujoco" otherwise.
-    render_size: camera resolution in pixels (the recordings'); the policy's transform resizes.
-    grasp_distance: metres from the tool centre to a cube centre that count as holding it.
-    max_steps: control steps before the rollout stops (0: the task's episode length); worlds still
-      running then count as timed out.
-    videos: how many episodes per collaborator (its first worlds) are written as mp4 to video_dir.
-    """
-
-    engine: str | None = None
-    chunking: ChunkingConfig = ChunkingConfig()
-    planner: rule_planner.PlannerConfig = rule_planner.PlannerConfig()
-    render_size: int = 128
-    grasp_distance: float = 0.05
-    max_steps: int = 0
-    videos: int = 0
-    video_dir: str | None = None
-
-    def __post_init__(self):
-        if self.engine not in (None, "mujoco", "mjx"):
-            raise ValueError(f"RolloutConfig.engine must be 'mujoco', 'mjx' or None, got {self.engine!r}")
-        if self.render_size < 8:
-            raise ValueError(f"RolloutConfig.render_size must be >= 8 pixels, got {self.render_size}")
-        if self.grasp_distance <= 0 or self.max_steps < 0 or self.videos < 0:
-            raise ValueError("RolloutConfig: grasp_distance must be > 0, max_steps and videos >= 0")
-        if self.videos and not self.video_dir:
-            raise ValueError("RolloutConfig.videos > 0 needs a video_dir to write them to")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,7 +179,7 @@ def evaluate(
     """Rolls out ``n_worlds`` episodes of ``task`` per collaborator and scores them."""
     if n_worlds < 1 or not collaborators:
         raise ValueError(f"evaluate: need n_worlds >= 1 and at least one collaborator, got {n_worlds}, {collaborators}")
-    engine = config.engine or default_engine()
+    engine = default_engine() if config.engine == "auto" else config.engine
     clock = _Clock()
     parts, switches, videos = [], [], []
     control_steps = 0
