@@ -52,9 +52,15 @@ def test_flat_metrics_follow_the_column_schema():
     metrics = flat_metrics("pick", _outcomes(), prefix="hold_still")
     keys = {"success_rate", "success_ci_low", "success_ci_high", "episodes", "time_to_success_s",
             "wrong_cube_rate", "dropped_rate", "never_grasped_rate", "timed_out_rate"}
-    assert set(metrics) == {f"hold_still/closed_loop/pick/{scope}/{k}" for scope in ("all", "A", "B") for k in keys}
-    assert metrics["hold_still/closed_loop/pick/B/never_grasped_rate"] == 0.5
+    per_collaborator = {"success_rate", "success_ci_low", "success_ci_high"}
+    assert set(metrics) == ({f"hold_still/closed_loop/pick/all/{k}" for k in keys}
+                            | {f"hold_still/closed_loop/pick/{c}/{k}" for c in "AB" for k in per_collaborator})
+    assert metrics["hold_still/closed_loop/pick/all/never_grasped_rate"] == 0.25
+    assert metrics["hold_still/closed_loop/pick/B/success_rate"] == 0.25
     assert metrics["hold_still/closed_loop/pick/all/episodes"] == 8.0
+    # one collaborator: its scope would repeat "all"
+    only_a = flat_metrics("pick", _outcomes().select("A"))
+    assert set(only_a) == {f"closed_loop/pick/all/{k}" for k in keys}
     table = format_table({"hold_still": summaries(_outcomes())})
     assert "| hold_still | 0.38 [0.14, 0.69] (n=8) | 0.50 [0.15, 0.85] (n=4) | 0.25 [0.05, 0.70] (n=4) | 5.0 s |" in table
 

@@ -1,17 +1,21 @@
 """Closed-loop results: per-episode outcomes, success rates with Wilson 95 % intervals, time to
 success and the failure categories, and their flat column schema for experiment tables.
 
-Column schema (``flat_metrics``), one group per task and scope, where scope is ``all`` (every
-collaborator's episodes pooled) or a collaborator's name:
+Column schema (``flat_metrics``), per task; ``all`` pools every collaborator's episodes:
 
-    closed_loop/<task>/<scope>/success_rate       successes / episodes
-    closed_loop/<task>/<scope>/success_ci_low     Wilson 95 % interval, lower end
-    closed_loop/<task>/<scope>/success_ci_high    Wilson 95 % interval, upper end
-    closed_loop/<task>/<scope>/episodes           number of episodes
-    closed_loop/<task>/<scope>/time_to_success_s  mean simulated seconds to success (NaN: none)
-    closed_loop/<task>/<scope>/<failure>_rate     fraction of episodes ending in that failure,
-                                                  <failure> in wrong_cube, dropped, never_grasped,
-                                                  timed_out (tasks.FAILURES without "none")
+    closed_loop/<task>/all/success_rate       successes / episodes
+    closed_loop/<task>/all/success_ci_low     Wilson 95 % interval, lower end
+    closed_loop/<task>/all/success_ci_high    Wilson 95 % interval, upper end
+    closed_loop/<task>/all/episodes           number of episodes
+    closed_loop/<task>/all/time_to_success_s  mean simulated seconds to success (NaN: none)
+    closed_loop/<task>/all/<failure>_rate     fraction of episodes ending in that failure,
+                                              <failure> in wrong_cube, dropped, never_grasped,
+                                              timed_out (tasks.FAILURES without "none")
+
+and, when more than one collaborator was evaluated, per collaborator C (e.g. trainer
+overfitting's A vs B):
+
+    closed_loop/<task>/<C>/success_rate, .../<C>/success_ci_low, .../<C>/success_ci_high
 
 A prefix (the policy's name, for baselines) may stand before ``closed_loop``.
 """
@@ -27,6 +31,7 @@ from vla_jax.sim.tasks import FAILURES
 
 Z_95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 FAILURE_NAMES = FAILURES[1:]  # FAILURES[0] is "none"
+PER_COLLABORATOR = ("success_rate", "success_ci_low", "success_ci_high")
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -122,11 +127,12 @@ def summaries(outcomes: Outcomes) -> dict[str, Summary]:
 def flat_metrics(task: str, outcomes: Outcomes, prefix: str = "") -> dict[str, float]:
     """The column schema of the module docstring for one task's outcomes."""
     head = f"{prefix}/closed_loop" if prefix else "closed_loop"
-    return {
-        f"{head}/{task}/{scope}/{key}": value
-        for scope, summary in summaries(outcomes).items()
-        for key, value in summary.as_dict().items()
-    }
+    by_scope = summaries(outcomes)
+    metrics = {f"{head}/{task}/all/{key}": value for key, value in by_scope.pop("all").as_dict().items()}
+    if len(by_scope) > 1:
+        for scope, summary in by_scope.items():
+            metrics.update({f"{head}/{task}/{scope}/{key}": summary.as_dict()[key] for key in PER_COLLABORATOR})
+    return metrics
 
 
 def format_table(rows: dict[str, dict[str, Summary]]) -> str:
