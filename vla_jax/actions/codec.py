@@ -105,8 +105,11 @@ class PCA:
     def from_json(cls, data: dict, source: str = "hand PCA") -> "PCA":
         """Inverse of `to_json`; `source` names the place in error messages (e.g. "stats.json['hand_pca']")."""
         expected = "{'mean': [J], 'components': [k][J], 'explained_variance_ratio': [J]}"
-        if not isinstance(data, dict) or any(f not in data for f in ("mean", "components", "explained_variance_ratio")):
-            raise ValueError(f"{source}: expected {expected}, got {data if not isinstance(data, dict) else sorted(data)}")
+        if not isinstance(data, dict):
+            raise ValueError(f"{source}: expected a dict {expected}, got {type(data).__name__}")
+        missing = [f for f in ("mean", "components", "explained_variance_ratio") if f not in data]
+        if missing:
+            raise ValueError(f"{source}: missing fields {missing}; expected {expected}")
         try:
             mean = np.asarray(data["mean"], np.float64)
             components = np.asarray(data["components"], np.float64)
@@ -163,14 +166,19 @@ def fit_pca(joints, n_components: int | None = None) -> PCA:
     return PCA(*(jnp.asarray(a, jnp.float32) for a in (mean, components[:k], ratio)))
 
 
+# GPUs run float32 matmuls in TF32 by default (~1e-3 relative error), which would make the codec's
+# round trip lossy; these products are tiny ([..., 16] x [16, k]), so full precision costs nothing.
+_FULL_PRECISION = jax.lax.Precision.HIGHEST
+
+
 def pca_encode(pca: PCA, joints):
     """Joint positions `[..., J]` -> PCA coordinates `[..., k]` (k = `pca.n_components`)."""
-    return (joints - pca.mean) @ pca.components.T
+    return jnp.matmul(joints - pca.mean, pca.components.T, precision=_FULL_PRECISION)
 
 
 def pca_decode(pca: PCA, z):
     """PCA coordinates `[..., k]` -> joint positions `[..., J]` (inverse PCA)."""
-    return pca.mean + z @ pca.components
+    return pca.mean + jnp.matmul(z, pca.components, precision=_FULL_PRECISION)
 
 
 def compact_actions(raw, state, pca: PCA):
