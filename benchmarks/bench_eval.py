@@ -4,7 +4,8 @@ and physics, for a `small` model on the CPU (C MuJoCo engine).
     python benchmarks/bench_eval.py --worlds 8 32 --steps 32 --out runs/bench_eval.json
 
 The policy is a randomly initialised `small` VLA served through the trained-checkpoint path
-(`CheckpointPolicy`: training transforms, the model, the action codec), reading all four cameras;
+(`CheckpointPolicy`: training transforms, the model, the action codec), reading the `small`
+preset's cameras (front, top) rendered at its recording size (64 px, resized to the model's 32);
 its weights do not change its cost. Dataset statistics for the codec come from random actions.
 Each batch size is warmed up first (compiling the environment step and the model is not
 counted). Two chunk schedules: open loop over the whole chunk (one query per K = 16 steps, the
@@ -52,12 +53,12 @@ def random_stats(seed: int = 0, frames: int = 512) -> dict:
             "raw_action": NormStats.compute(actions).to_json(), "proprio": NormStats.compute(states).to_json()}
 
 
-def small_policy(seed: int = 0) -> TrainedPolicy:
+def small_policy(cameras: tuple[str, ...], seed: int = 0) -> TrainedPolicy:
     config = sizes.get_config("small")
     params = vla.init(jax.random.key(seed), config)
     codec = ActionCodec.from_stats(random_stats(seed), "compact", config.action_dim - 6)
     transform = ObservationTransform(config.image_size, 48, ByteTokenizer())  # the pick prompt is 43 byte tokens
-    return TrainedPolicy(CheckpointPolicy(config, params, codec, transform, CAMERAS, "small"), name="small")
+    return TrainedPolicy(CheckpointPolicy(config, params, codec, transform, cameras, "small"), name="small")
 
 
 def measure(policy, n_worlds: int, steps: int, chunking: ChunkingConfig, render_size: int) -> dict:
@@ -85,10 +86,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--worlds", type=int, nargs="+", default=[8, 32])
     parser.add_argument("--steps", type=int, default=32, help="control steps measured per batch size (after warm-up)")
-    parser.add_argument("--render-size", type=int, default=128)
+    parser.add_argument("--render-size", type=int, default=64)
+    parser.add_argument("--cameras", nargs="+", default=["front", "top"], choices=CAMERAS)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/bench_eval.json"))
     args = parser.parse_args()
-    policy = small_policy()
+    policy = small_policy(tuple(args.cameras))
     schedules = [ChunkingConfig(mode="open_loop"), ChunkingConfig(mode="ensemble", query_every=1)]
     rows = []
     for n_worlds in args.worlds:
@@ -97,7 +99,7 @@ def main():
             rows.append(row)
             print(json.dumps(row), flush=True)
     report = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores", "load_avg": os.getloadavg(),
-              "render_size": args.render_size, "model": "small", "rows": rows}
+              "render_size": args.render_size, "cameras": args.cameras, "model": "small", "rows": rows}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1))
 
