@@ -1,0 +1,117 @@
+"""The trained-checkpoint policy: the same numbers as the training-time pipeline, through the socket.
+
+A `tiny` VLA with LoRA adapters made non-zero (so merging them is not a no-op), statistics from
+random data, and the shared observation transform.
+"""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+
+from vla_jax.actions.codec import ActionCodec, compact_actions, fit_pca
+from vla_jax.actions.normalize import NormStats
+from vla_jax.control.planner import PICK_PROMPT
+from vla_jax.data.tokenizer import ByteTokenizer
+from vla_jax.data.transforms import ObservationTransform
+from vla_jax.models import vla
+from vla_jax.models.lora import LoRAConfig, is_lora_path
+from vla_jax.models.sizes import get_config
+from vla_jax.serve import protocol
+from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+from vla_jax.serve.client import PolicyClient
+from vla_jax.serve.policy import run_policy
+from vla_jax.serve.server import PolicyServer, ServerLimits, ServerThread
+
+CAMERAS = ("hand_left", "front")
+MAX_PROMPT = 48
+
+
+def make_stats(n_frames=200, seed=0):
+    rng = np.random.default_rng(seed)
+    quats = rng.normal(size=(n_frames, 4))
+    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
+    joints = rng.normal(size=(n_frames, 3)) @ rng.normal(size=(3, 16))
+    states = np.concatenate([rng.normal(size=(n_frames, 3)), quats, joints], -1)
+    actions = states + np.concatenate([rng.normal(scale=0.05, size=(n_frames, 3)), np.zeros((n_frames, 4)),
+                                       rng.normal(scale=0.05, size=(n_frames, 16))], -1)
+    pca = fit_pca(actions[:, 7:])
+    compact = np.asarray(jax.jit(compact_actions)(actions, states, pca))
+    return {"proprio": NormStats.compute(states).to_json(), "raw_action": NormStats.compute(actions).to_json(),
+            "compact_action": NormStats.compute(compact).to_json(), "hand_pca": pca.to_json()}
+
+
+@jax.jit
+def _perturb_lora(params, key):
+    """LoRA B starts at zero; give every adapter leaf random values so merging changes kernels."""
+    flat = jax.tree_util.tree_flatten_with_path(params)[0]
+    keys = iter(jax.random.split(key, len(flat)))
+    def perturb(path, leaf):
+        names = tuple(getattr(p, "key", "") for p in path)
+        return 0.05 * jax.random.normal(next(keys), leaf.shape, leaf.dtype) if is_lora_path(names) else leaf
+    return jax.tree_util.tree_map_with_path(perturb, params)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    stats = make_stats()
+    model = dataclasses.replace(get_config("tiny", lora=LoRAConfig(rank=4, alpha=8.0)),
+                                proprio_norm=vla.ProprioNorm.from_stats(stats["proprio"]))
+    params = _perturb_lora(vla.init(jax.random.key(0), model), jax.random.key(1))
+    codec = ActionCodec.from_stats(stats, "compact", 4)
+    transform = ObservationTransform(model.image_size, MAX_PROMPT, ByteTokenizer())
+    policy = CheckpointPolicy(model, params, codec, transform, CAMERAS, "tiny")
+    return policy, model, params, codec, transform
+
+
+def observation(n_worlds, seed, side=24):
+    rng = np.random.default_rng(seed)
+    proprio = rng.normal(scale=0.3, size=(n_worlds, 2, 23)).astype(np.float32)
+    proprio[..., 3:7] /= np.linalg.norm(proprio[..., 3:7], axis=-1, keepdims=True)
+    return {"images": {c: rng.integers(0, 256, (n_worlds, side, side, 3), dtype=np.uint8) for c in CAMERAS},
+            "proprio": proprio, "prompt": [PICK_PROMPT[: 20 + 5 * w] for w in range(n_worlds)]}
+
+
+def test_policy_equals_the_training_pipeline_with_unmerged_lora(setup):
+    policy, model, params, codec, transform = setup
+    obs = observation(3, seed=0)
+    images = [[obs["images"][c][w] for c in CAMERAS] for w in range(3)]
+    batch = transform.batch(images, obs["prompt"], obs["proprio"])
+    forward = jax.jit(lambda p, b: vla.apply(p, b, model, train=False, hand_head=False)[0]["actions"])
+    normalised = forward(params, {k: batch[k] for k in ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio")})
+    reference = np.asarray(jax.jit(lambda c, a, s: c.decode(a, s))(codec, normalised, batch["state"]))
+    actions = run_policy(policy, obs)
+    assert actions.shape == (3, model.chunk, 23) and actions.dtype == np.float32
+    np.testing.assert_allclose(actions, reference, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(actions[..., 3:7], axis=-1), 1.0, atol=1e-5)
+    assert policy.spec.n_params < sum(x.size for x in jax.tree.leaves(params))  # adapters folded away
+
+
+def test_padding_worlds_to_a_power_of_two_changes_no_world(setup):
+    policy = setup[0]
+    obs = observation(3, seed=1)
+    together = run_policy(policy, obs)
+    for w in range(3):
+        alone = {"images": {c: obs["images"][c][w : w + 1] for c in CAMERAS}, "proprio": obs["proprio"][w : w + 1],
+                 "prompt": obs["prompt"][w : w + 1]}
+        # float32 rounding differs between batch shapes (joint angles of a few radians: ~1e-5)
+        np.testing.assert_allclose(together[w : w + 1], run_policy(policy, alone), rtol=1e-4, atol=5e-5)
+
+
+def test_a_prompt_longer_than_the_token_budget_is_bad_input(setup):
+    policy = setup[0]
+    obs = observation(1, seed=2)
+    obs["prompt"] = ["x" * MAX_PROMPT]  # + BOS = one token too many
+    with pytest.raises(protocol.ProtocolError, match=f"has {MAX_PROMPT + 1} tokens; the model takes at most {MAX_PROMPT}"):
+        policy.preprocess(obs)
+
+
+def test_served_chunks_equal_the_local_policy(setup):
+    policy = setup[0]
+    obs = observation(2, seed=3)
+    with ServerThread(PolicyServer(policy, ServerLimits(max_worlds=2), port=0)) as server, \
+            PolicyClient(server.uri, timeout_s=30) as client:
+        assert client.metadata() == policy.spec
+        result = client.infer(**obs)
+    np.testing.assert_array_equal(result.actions, run_policy(policy, obs))
