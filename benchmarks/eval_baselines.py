@@ -6,7 +6,7 @@
 Writes ``baselines.md`` (success with its Wilson 95 % interval per collaborator, time to success,
 failure counts) and ``baselines.json`` (the flat column schema of ``vla_jax.eval.results``) under
 ``--out``, with one tiled video per (policy, task, collaborator). The mean-action baseline needs
-a dataset's statistics (``--stats``).
+a dataset's statistics (``--stats``); ``--policies`` picks which of the three run.
 """
 
 from __future__ import annotations
@@ -32,13 +32,16 @@ def main():
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--tasks", nargs="+", default=["pick", "pass", "pick_then_pass"])
     parser.add_argument("--collaborators", nargs="+", default=["A", "B"])
+    parser.add_argument("--policies", nargs="+", default=["scripted", "hold_still", "mean_action"],
+                        choices=["scripted", "hold_still", "mean_action"])
     parser.add_argument("--stats", type=pathlib.Path, default=None, help="a dataset's stats.json (or its folder)")
     parser.add_argument("--videos", type=int, default=1, help="videos per (policy, task, collaborator)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/eval_baselines"))
     args = parser.parse_args()
-    policies = [ScriptedPolicy(), HoldStillPolicy()]
-    if args.stats is not None:
-        policies.append(MeanActionPolicy(read_stats(args.stats)))
+    if "mean_action" in args.policies and args.stats is None:
+        parser.error("the mean_action baseline needs --stats (a dataset's stats.json)")
+    make = {"scripted": ScriptedPolicy, "hold_still": HoldStillPolicy, "mean_action": lambda: MeanActionPolicy(read_stats(args.stats))}
+    policies = [make[name]() for name in args.policies]
     config = RolloutConfig(engine="mujoco", videos=args.videos, video_dir=str(args.out / "videos"), render_size=128)
     tables, metrics = [], {}
     for task in args.tasks:

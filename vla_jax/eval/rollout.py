@@ -135,7 +135,8 @@ def _rollout(policy: Policy, env: Env, keys: jax.Array, config: RolloutConfig, c
         if video_worlds:
             views = clock.timed("render_s", render, renderer, env, state, video_worlds, CAMERAS)
             for w, view in zip(video_worlds, views):
-                frames[w].append(tile_views(view, f"{env.task.name} {env.identity.name} world {w} t={step * dt:.1f}s"))
+                phase = ("", " pick", " pass")[int(plan.phase[w]) + 1 if two_prompts else 0]
+                frames[w].append(tile_views(view, f"{env.task.name} {env.identity.name} world {w} t={step * dt:.1f}s{phase}"))
         if broker.needs_chunk(step):
             images = clock.timed("render_s", render, renderer, env, state, range(n_worlds), policy.cameras) if policy.cameras else None
             observations = {
