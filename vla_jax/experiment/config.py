@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
+from vla_jax.eval.config import ClosedLoopConfig
 from vla_jax.models.vla import VLAConfig
 from vla_jax.train.config import TrainConfig
 
@@ -62,10 +63,13 @@ class LossConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvalConfig:
-    """Offline evaluation on the validation trajectories."""
+    """Offline evaluation on the validation trajectories, and closed-loop evaluation in simulated
+    worlds after training (`closed_loop.n_worlds` 0: off; empty tasks/collaborators: the run's
+    own task, and its training plus held-out collaborators; rendered at data.sim_image_size)."""
 
     max_frames: int = 4096  # frames of each evaluation split scored (all, when fewer)
     batch_size: int = 64
+    closed_loop: ClosedLoopConfig = ClosedLoopConfig(n_worlds=0)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -110,8 +110,11 @@ def build_task(config: RunConfig, dataset_dir, evaluator: OfflineEvaluator | Non
 def train_and_evaluate(config: RunConfig, run_dir: str, exp_dir: str, resume: bool = False) -> TrainResult:
     """One run: dataset (generated if missing), training, offline evaluation, baselines.
 
-    Writes `<run_dir>/evaluation/offline.json` (the validation split's metrics) and, if the
-    experiment has none yet, `<exp_dir>/baselines.json`.
+    Writes `<run_dir>/evaluation/offline.json` (the validation split's metrics), with
+    `eval.closed_loop.n_worlds` > 0 `<run_dir>/evaluation/closed_loop.json` (success rates in
+    simulated worlds, vla_jax/eval/results.py), and, if the experiment has none yet,
+    `<exp_dir>/baselines.json` (offline baselines; with closed loop also the scripted
+    teleoperator, hold still and mean action rolled out on the same episodes).
     """
     dataset_dir = training_dataset(config.data)
     stats = read_stats(dataset_dir)
@@ -124,6 +127,39 @@ def train_and_evaluate(config: RunConfig, run_dir: str, exp_dir: str, resume: bo
     for split, metrics in result.eval_metrics.items():
         if split != "val":
             write_evaluation(run_dir, f"offline_{split}", {f"{split}/{k}": v for k, v in metrics.items()})
-    if not os.path.exists(os.path.join(exp_dir, BASELINES_FILE)):
-        save_baselines(exp_dir, evaluator.baselines())
+    closed_loop = closed_loop_config(config)
+    baselines = None if os.path.exists(os.path.join(exp_dir, BASELINES_FILE)) else evaluator.baselines()
+    if closed_loop.n_worlds:
+        # Imported here: the simulator (MuJoCo) is only needed when closed-loop evaluation is on.
+        from vla_jax.eval.closed_loop import CLOSED_LOOP_FILE, baseline_metrics, evaluate_policy
+
+        policy = closed_loop_policy(config, stats, result.state.params, splits["val"].transform)
+        write_evaluation(run_dir, CLOSED_LOOP_FILE, evaluate_policy(policy, closed_loop, progress=True))
+        if baselines is not None:
+            floor_and_ceiling = baseline_metrics(stats, closed_loop, config.data.chunk, config.actions.n_components,
+                                                 config.actions.normalization, progress=True)
+            for name, metrics in floor_and_ceiling.items():
+                baselines[name] = {**baselines.get(name, {}), **metrics}
+    if baselines is not None:
+        save_baselines(exp_dir, baselines)
     return result
+
+
+def closed_loop_config(config: RunConfig):
+    """The run's closed-loop evaluation: its own task and collaborators unless named, rendered at
+    the resolution the simulator recorded its data with."""
+    data = config.data
+    return config.eval.closed_loop.resolve((data.task,), data.collaborators + data.heldout_collaborators,
+                                           data.sim_image_size)
+
+
+def closed_loop_policy(config: RunConfig, stats: dict, params, transform):
+    """The trained params served as the model host serves a checkpoint: the run's training
+    transform (`transform`, the loader's own), the model, and the run's action codec."""
+    from vla_jax.eval.policies import TrainedPolicy
+    from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+
+    codec = ActionCodec.from_stats(stats, config.actions.kind, config.actions.n_components,
+                                   config.actions.normalization)
+    served = CheckpointPolicy(model_config(config, stats), params, codec, transform, config.data.cameras, config.size)
+    return TrainedPolicy(served, name=config.arm)
