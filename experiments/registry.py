@@ -39,6 +39,13 @@ _register(Experiment(
     overrides={"data.collaborators": ("A",), "data.heldout_collaborators": ("B",), "train.eval_every": 50},
 ))
 _register(Experiment(
+    "long_horizon",
+    "Train on pick and pass episodes; roll out pick-then-pass with the rule-based planner switching "
+    "prompts (paper: 1 success in 10 real trials)",
+    "ablation", arms=("full",),
+    overrides={"data.task": "pick+pass", "eval.closed_loop.tasks": ("pick_then_pass", "pick", "pass")},
+))
+_register(Experiment(
     "action_space",
     "Hand-joint PCA explained variance (components for 96 %) and raw vs delta position distributions",
     "action_space", arms=(),

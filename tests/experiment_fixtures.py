@@ -18,19 +18,23 @@ from vla_jax.experiment.datasets import dataset_name
 TINY = SIZES.get("tiny").overrides
 
 
-def write_tiny_dataset(root: Path, collaborator: str, episodes: int, seed: int) -> Path:
-    final = root / dataset_name("pick", (collaborator,), episodes, seed, TINY.get("data.sim_image_size", 128))
+def write_tiny_dataset(root: Path, collaborator: str, episodes: int, seed: int, task: str = "pick") -> Path:
+    """`task` may join several with "+" (as `data.task` does): episodes take the tasks in turn."""
+    final = root / dataset_name(task, (collaborator,), episodes, seed, TINY.get("data.sim_image_size", 128))
     raw = final / "raw" / collaborator
+    names = task.split("+")
     for i in range(episodes):
         write_synthetic_recording(raw / f"{collaborator}{i}.h5", seed=seed * 100 + i, duration_s=1.6 + 0.2 * i,
-                                  image_size=24, task="pick", target_cube=i % 2, collaborator=collaborator)
+                                  image_size=24, task=names[i % len(names)], target_cube=i % 2, collaborator=collaborator)
     postprocess(raw, final / "dataset")
     build_dataset(final / "dataset", val_fraction=0.25, seed=seed, chunk=TINY["data.chunk"])
     return final / "dataset"
 
 
 def tiny_data_root(root: Path) -> Path:
-    """The training set of the tiny size (collaborator A) and the held-out collaborator B."""
+    """The training set of the tiny size (collaborator A), the held-out collaborator B, and the
+    pick + pass training set of the long-horizon experiment."""
     write_tiny_dataset(root, "A", TINY["data.episodes"], 0)
     write_tiny_dataset(root, "B", TINY["data.heldout_episodes"], 1)
+    write_tiny_dataset(root, "A", TINY["data.episodes"], 0, task="pick+pass")
     return root

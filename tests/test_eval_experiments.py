@@ -6,11 +6,11 @@ import json
 
 import pytest
 
-pytestmark = pytest.mark.slow  # ~4 min on 2 shared cores: a tiny training run, then rollouts per collaborator
-
 from experiments.run import main
 from tests.experiment_fixtures import tiny_data_root
 from vla_jax.eval.results import FAILURE_NAMES
+
+pytestmark = pytest.mark.slow  # ~4 min on 2 shared cores: a tiny training run, then rollouts per collaborator
 
 
 @pytest.fixture(scope="module")

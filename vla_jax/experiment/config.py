@@ -23,7 +23,7 @@ class DataConfig:
     """The simulator dataset a run trains on (generated into `root` if missing) and the loader."""
 
     root: str = "data"
-    task: str = "pick"
+    task: str = "pick"  # a simulator task, or several joined by "+" ("pick+pass")
     collaborators: tuple[str, ...] = ("A",)  # the training (and validation) collaborators
     episodes: int = 40  # simulated episodes per training collaborator
     val_fraction: float = 0.2

@@ -4,7 +4,7 @@ A dataset's folder name is its identity (task, collaborators, episodes, seed), s
 experiment that asks for the same data reuses it and a different request never overwrites it:
 
     data/sim-<task>-<collaborators>-<episodes>ep-s<seed>-<image size>px/
-        raw/<collaborator>/*.h5    raw HDF5 recordings (vla_jax.sim.generate)
+        raw/<task>/<collaborator>/*.h5  raw HDF5 recordings (vla_jax.sim.generate)
         dataset/                   post-processed trajectories, tfds/, stats.json (vla_jax.data)
 
 The folder appears under its final name only when complete (built under a temporary name and
@@ -22,6 +22,12 @@ from vla_jax.data.build import build_dataset
 from vla_jax.data.postprocess import postprocess
 from vla_jax.data.stats import STATS_FILE
 from vla_jax.experiment.config import DataConfig
+
+
+def task_names(task: str) -> list[str]:
+    """`data.task` is one simulator task or several joined by "+" ("pick+pass": episodes of each,
+    every one with its own prompt, as the paper trained the model it drove with the planner)."""
+    return task.split("+")
 
 
 def dataset_name(task: str, collaborators: tuple[str, ...], episodes: int, seed: int, image_size: int) -> str:
@@ -51,18 +57,21 @@ def ensure_dataset(
     root.mkdir(parents=True, exist_ok=True)
     work = Path(tempfile.mkdtemp(dir=root, prefix=f".{final.name}.tmp-"))
     try:
+        raw_dirs = []
         for index, collaborator in enumerate(collaborators):
-            print(f"generating {episodes} simulated '{task}' episodes with collaborator {collaborator} "
-                  f"into {final} (cached for later runs)")
-            results = generate(task, collaborator, work / "raw" / collaborator, episode_targets(task, episodes, None),
-                               workers=workers, image_size=image_size, seed=seed * 100_000 + index * 10_000)
-            failed = [r["index"] for r in results if r["path"] is None]
-            if failed:
-                raise RuntimeError(f"the simulated teleoperator failed episodes {failed} of collaborator "
-                                   f"{collaborator} after every retry; try another data.seed")
+            for t, one_task in enumerate(task_names(task)):
+                print(f"generating {episodes} simulated '{one_task}' episodes with collaborator {collaborator} "
+                      f"into {final} (cached for later runs)")
+                raw_dirs.append(work / "raw" / one_task / collaborator)
+                results = generate(one_task, collaborator, raw_dirs[-1], episode_targets(one_task, episodes, None),
+                                   workers=workers, image_size=image_size, seed=seed * 100_000 + index * 10_000 + t * 1000)
+                failed = [r["index"] for r in results if r["path"] is None]
+                if failed:
+                    raise RuntimeError(f"the simulated teleoperator failed '{one_task}' episodes {failed} of "
+                                       f"collaborator {collaborator} after every retry; try another data.seed")
         processed = work / "dataset"
-        for collaborator in collaborators:
-            postprocess(work / "raw" / collaborator, processed, on_error="fail")
+        for raw in raw_dirs:
+            postprocess(raw, processed, on_error="fail")
         build_dataset(processed, processed, val_fraction=val_fraction, seed=seed, chunk=chunk)
         os.replace(work, final)
     finally:
