@@ -1,15 +1,14 @@
 """Evaluation policies that need no simulator: the mean-action baseline against its closed form,
 hold still, and three overlapping chunks through the broker (the case the serve tests leave out)."""
 
-import jax
 import numpy as np
 import pytest
 
-from action_fixtures import make_stats
+from tests.action_fixtures import make_stats
 from vla_jax.actions.codec import PCA
+from vla_jax.actions.rotation import quat_mul, rotvec_to_quat
 from vla_jax.control.chunking import ChunkBroker, ChunkingConfig
 from vla_jax.eval.policies import HoldStillPolicy, MeanActionPolicy
-from vla_jax.actions.rotation import quat_mul, rotvec_to_quat
 
 
 def _proprio(n_worlds, seed=0):
