@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm import tqdm
 
-from vla_jax.config.overrides import apply_overrides, parse_assignments, to_dict
+from vla_jax.config.overrides import apply_overrides, parse_assignments
 from vla_jax.control.chunking import ChunkingConfig
 from vla_jax.control.planner import PlannerConfig
 from vla_jax.serve.checkpoint_policy import CheckpointPolicy
@@ -104,7 +104,7 @@ def run_demo(policy: StagedPolicy, config: DemoConfig, video_path: str) -> dict:
         "steps": t + 1, "policy_queries": len(robot.timings),
         "pass_prompt_from_step": int(robot.planner_state.switch_step[0]),
         "roundtrip_ms": {"p50": float(np.percentile(roundtrips, 50)), "max": float(roundtrips.max())},
-        "video": os.path.abspath(video_path), "config": to_dict(config),
+        "video": os.path.abspath(video_path), "config": dataclasses.asdict(config),
     }
 
 

@@ -1,0 +1,50 @@
+"""The simulator-as-robot demo loop through the socket, with a hold-still policy (no training)."""
+
+import cv2
+import numpy as np
+import pytest
+
+from vla_jax.control.chunking import ChunkingConfig
+from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT
+from vla_jax.serve import protocol
+from vla_jax.serve.demo import DemoConfig, run_demo, tile_views
+from vla_jax.sim.scene import CAMERAS
+
+K = 4
+
+
+class HoldStill:
+    """Commands the current measured state for every chunk step."""
+
+    spec = protocol.PolicySpec(cameras=CAMERAS, image_size=32, proprio_history=2, action_chunk=K, action_dim=23,
+                               prompts=(PICK_PROMPT, PASS_PROMPT), model_size="hold_still", n_params=0)
+
+    def preprocess(self, observations):
+        return observations["proprio"][:, -1]
+
+    def model(self, state):
+        return np.repeat(state[:, None], K, axis=1)
+
+    def decode(self, outputs, observations):
+        return outputs.astype(np.float32)
+
+
+def test_tile_views_lays_out_the_four_cameras_in_a_grid():
+    frames = np.stack([np.full((8, 10, 3), 50 * (i + 1), np.uint8) for i in range(4)])
+    tiled = tile_views(frames, ["caption"])
+    assert tiled.shape == (16 + 20, 20, 3)
+    assert tiled[0, 0, 0] == 50 and tiled[0, 10, 0] == 100 and tiled[8, 0, 0] == 150 and tiled[8, 10, 0] == 200
+
+
+@pytest.mark.slow  # builds and compiles the simulated rig (~25 s of CPU)
+def test_demo_runs_the_episode_through_the_socket_and_writes_the_video(tmp_path):
+    video = str(tmp_path / "demo.mp4")
+    config = DemoConfig(max_steps=6, camera_size=48, chunking=ChunkingConfig(execute_steps=3))
+    summary = run_demo(HoldStill(), config, video)
+    assert summary["steps"] == 6 and summary["policy_queries"] == 2  # chunks at steps 0 and 3
+    assert summary["pass_prompt_from_step"] == -1  # the hand never grasped, so no switch
+    assert not summary["success"]
+    capture = cv2.VideoCapture(video)
+    assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
+    ok, frame = capture.read()
+    assert ok and frame.shape[:2] == (2 * 48 + 34, 2 * 48)
