@@ -12,17 +12,24 @@ import pytest
 
 from vla_jax.actions.codec import ActionCodec, compact_actions, fit_pca
 from vla_jax.actions.normalize import NormStats
+from vla_jax.config.overrides import to_dict
 from vla_jax.control.planner import PICK_PROMPT
 from vla_jax.data.tokenizer import ByteTokenizer
 from vla_jax.data.transforms import ObservationTransform
+from vla_jax.experiment.config import ActionSpaceConfig, DataConfig, EvalConfig, LossConfig, RunConfig
 from vla_jax.models import vla
 from vla_jax.models.lora import LoRAConfig, is_lora_path
 from vla_jax.models.sizes import get_config
+from vla_jax.models.trainable import trainable_mask
 from vla_jax.serve import protocol
 from vla_jax.serve.checkpoint_policy import CheckpointPolicy
 from vla_jax.serve.client import PolicyClient
 from vla_jax.serve.policy import run_policy
 from vla_jax.serve.server import PolicyServer, ServerLimits, ServerThread
+from vla_jax.train.checkpoint import Checkpointer
+from vla_jax.train.config import TrainConfig
+from vla_jax.train.optimizer import build_optimizer
+from vla_jax.train.state import create_train_state
 
 CAMERAS = ("hand_left", "front")
 MAX_PROMPT = 48
@@ -115,3 +122,31 @@ def test_served_chunks_equal_the_local_policy(setup):
         assert client.metadata() == policy.spec
         result = client.infer(**obs)
     np.testing.assert_array_equal(result.actions, run_policy(policy, obs))
+
+
+def test_load_restores_a_trainer_checkpoint_and_serves_the_same_chunks(setup, tmp_path):
+    policy, model, params, codec, transform = setup
+    run = RunConfig(
+        experiment="serve_test", arm="base", seed=0, size="tiny",
+        data=DataConfig(cameras=CAMERAS, chunk=model.chunk, history=model.proprio_history, max_prompt_len=MAX_PROMPT),
+        actions=ActionSpaceConfig(), loss=LossConfig(), model=model, train=TrainConfig(steps=1, frozen_dtype="float32"), eval=EvalConfig(),
+    )
+    stats = make_stats()
+    # the trainer's layout: a TrainState (trainable/frozen split, optimizer state) plus JSON meta
+    mask = trainable_mask(params, train_base=run.train.train_base)
+    state = create_train_state(params, mask, build_optimizer(run.train.optimizer, 1), jax.random.PRNGKey(0), run.train.frozen_dtype)
+    checkpoints = Checkpointer(tmp_path / "run" / "checkpoints")
+    checkpoints.save(7, state, {"config": to_dict(run), "model": to_dict(model), "stats": stats})
+    checkpoints.wait()
+    loaded = CheckpointPolicy.load(tmp_path / "run")
+    assert loaded.spec == dataclasses.replace(policy.spec, model_size="tiny")
+    obs = observation(2, seed=4)
+    np.testing.assert_allclose(run_policy(loaded, obs), run_policy(policy, obs), rtol=1e-6, atol=1e-6)
+
+
+def test_load_names_what_is_missing(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such directory"):
+        CheckpointPolicy.load(tmp_path / "nowhere")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no step folder"):
+        CheckpointPolicy.load(tmp_path / "empty")

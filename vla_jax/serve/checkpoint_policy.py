@@ -19,14 +19,31 @@ import jax.numpy as jnp
 import numpy as np
 
 from vla_jax.actions.codec import ActionCodec
+from vla_jax.config.overrides import from_dict
 from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT
-from vla_jax.data.tokenizer import ByteTokenizer, tokenize
+from vla_jax.data.tokenizer import load_tokenizer
 from vla_jax.data.transforms import ObservationTransform
+from vla_jax.experiment.config import RunConfig
 from vla_jax.models import vla
 from vla_jax.models.lora import merge_lora
+from vla_jax.models.trainable import trainable_mask
 from vla_jax.serve import protocol
+from vla_jax.train.checkpoint import Checkpointer
+from vla_jax.train.optimizer import build_optimizer
+from vla_jax.train.state import TrainState, create_train_state
 
 MODEL_KEYS = ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio")
+
+
+META_KEYS = ("config", "model", "stats")
+
+
+def _fresh_state(run: RunConfig, model: vla.VLAConfig) -> TrainState:
+    """The trainer's step-0 state for this run (only its shapes and dtypes are used, via eval_shape)."""
+    params = vla.init(jax.random.PRNGKey(0), model)
+    optimizer = build_optimizer(run.train.optimizer, run.train.steps)
+    mask = trainable_mask(params, train_base=run.train.train_base)
+    return create_train_state(params, mask, optimizer, jax.random.PRNGKey(0), run.train.frozen_dtype)
 
 
 def _padded_size(n: int) -> int:
@@ -79,6 +96,31 @@ class CheckpointPolicy:
             model_size=model_size,
             n_params=int(sum(x.size for x in jax.tree.leaves(merged))),
         )
+
+    @classmethod
+    def load(cls, checkpoint_dir: str | os.PathLike, step: int | None = None) -> "CheckpointPolicy":
+        """A training run's checkpoint: ``checkpoint_dir`` is the run directory or its
+        ``checkpoints/`` folder; ``step`` None takes the latest. The run config, model config and
+        dataset statistics come from the checkpoint's ``meta`` item, so the policy preprocesses
+        and decodes exactly as its training did (byte tokenizer, as the trainer's loader uses)."""
+        directory = os.path.abspath(os.fspath(checkpoint_dir))
+        if os.path.isdir(os.path.join(directory, "checkpoints")):
+            directory = os.path.join(directory, "checkpoints")
+        if not os.path.isdir(directory):
+            raise FileNotFoundError(f"checkpoint {checkpoint_dir}: no such directory")
+        checkpoints = Checkpointer(directory)
+        if checkpoints.latest_step() is None:
+            raise FileNotFoundError(f"checkpoint {directory}: no step folder written by the trainer")
+        meta = checkpoints.restore_meta(step)
+        missing = [key for key in META_KEYS if key not in meta]
+        if missing:
+            raise ValueError(f"checkpoint {directory}: meta lacks {missing}; expected {list(META_KEYS)} (the trainer writes them)")
+        run = from_dict(RunConfig, meta["config"], "checkpoint meta 'config'")
+        model = from_dict(vla.VLAConfig, meta["model"], "checkpoint meta 'model'")
+        state, _ = checkpoints.restore(jax.eval_shape(lambda: _fresh_state(run, model)), step)
+        codec = ActionCodec.from_stats(meta["stats"], run.actions.kind, run.actions.n_components, run.actions.normalization)
+        transform = ObservationTransform(model.image_size, run.data.max_prompt_len, load_tokenizer(None))
+        return cls(model, state.params, codec, transform, run.data.cameras, run.size)
 
     def preprocess(self, observations: dict) -> dict:
         """Validated observations [W] -> the model batch, padded to a power of two worlds."""
