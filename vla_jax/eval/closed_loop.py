@@ -2,18 +2,19 @@
 returned as flat metrics in the column schema of ``vla_jax.eval.results``, plus the ceiling and
 floor policies scored on the very same episodes.
 
-After training, ``vla_jax.train.vla_task`` serves the run's params as a ``CheckpointPolicy`` (the
-model host's path: the loader's transform, the model, the run's codec) and writes
-``evaluate_policy``'s dict as ``<run>/evaluation/closed_loop.json`` (every file there becomes
-columns of results.md), and ``baseline_metrics`` into the experiment's baselines, so each table
-shows where an arm sits between the scripted teleoperator and doing nothing. Tasks with two prompts (``pick_then_pass``, the long-horizon task) are driven by the
+After training, ``vla_jax.train.vla_task`` writes ``evaluate_checkpoint``'s dict as
+``<run>/evaluation/closed_loop.json`` (every file there becomes columns of results.md), and
+``baseline_metrics`` into the experiment's baselines, so each table shows where an arm sits
+between the scripted teleoperator and doing nothing. Tasks with two prompts (``pick_then_pass``, the long-horizon task) are driven by the
 rule-based planner inside ``evaluate``.
 """
 
 from __future__ import annotations
 
+import os
+
 from vla_jax.eval.config import ClosedLoopConfig
-from vla_jax.eval.policies import HoldStillPolicy, MeanActionPolicy, Policy, ScriptedPolicy
+from vla_jax.eval.policies import HoldStillPolicy, MeanActionPolicy, Policy, ScriptedPolicy, TrainedPolicy
 from vla_jax.eval.rollout import evaluate
 
 CLOSED_LOOP_FILE = "closed_loop"  # <run>/evaluation/closed_loop.json
@@ -28,6 +29,20 @@ def evaluate_policy(policy: Policy, config: ClosedLoopConfig, prefix: str = "", 
         result = evaluate(policy, task, config.n_worlds, config.collaborators, config.seed, config.rollout, progress)
         metrics.update(result.metrics(prefix))
     return metrics
+
+
+def evaluate_checkpoint(checkpoint_dir: str | os.PathLike, config: ClosedLoopConfig, step: int | None = None,
+                        progress: bool = False) -> dict[str, float]:
+    """Closed-loop metrics of a training run's checkpoint (the run directory or its checkpoints/;
+    the latest step unless ``step``), served exactly as the model host serves it
+    (``CheckpointPolicy.load``: the run's transforms, the model, its codec and dataset statistics).
+    Render at the run's recording size (``config.rollout.render_size`` = its data.sim_image_size).
+    """
+    # Imported here: loading pulls in the model and orbax, which the baselines do not need.
+    from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+
+    staged = CheckpointPolicy.load(checkpoint_dir, step=step)
+    return evaluate_policy(TrainedPolicy(staged), config, progress=progress)
 
 
 def baseline_policies(stats: dict, chunk: int = 16, n_components: int = 4, normalization: str = "bounds") -> dict[str, Policy]:

@@ -130,11 +130,13 @@ def train_and_evaluate(config: RunConfig, run_dir: str, exp_dir: str, resume: bo
     closed_loop = closed_loop_config(config)
     baselines = None if os.path.exists(os.path.join(exp_dir, BASELINES_FILE)) else evaluator.baselines()
     if closed_loop.n_worlds:
-        # Imported here: the simulator (MuJoCo) is only needed when closed-loop evaluation is on.
-        from vla_jax.eval.closed_loop import CLOSED_LOOP_FILE, baseline_metrics, evaluate_policy
+        # Imported here: the simulator (MuJoCo, whose GL backend must be chosen before its first
+        # import) is only needed when closed-loop evaluation is on.
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from vla_jax.eval.closed_loop import CLOSED_LOOP_FILE, baseline_metrics, evaluate_checkpoint
 
-        policy = closed_loop_policy(config, stats, result.state.params, splits["val"].transform)
-        write_evaluation(run_dir, CLOSED_LOOP_FILE, evaluate_policy(policy, closed_loop, progress=True))
+        # The final checkpoint, served as the model host serves it.
+        write_evaluation(run_dir, CLOSED_LOOP_FILE, evaluate_checkpoint(run_dir, closed_loop, result.final_step, progress=True))
         if baselines is not None:
             floor_and_ceiling = baseline_metrics(stats, closed_loop, config.data.chunk, config.actions.n_components,
                                                  config.actions.normalization, progress=True)
@@ -152,14 +154,3 @@ def closed_loop_config(config: RunConfig):
     return config.eval.closed_loop.resolve((data.task,), data.collaborators + data.heldout_collaborators,
                                            data.sim_image_size)
 
-
-def closed_loop_policy(config: RunConfig, stats: dict, params, transform):
-    """The trained params served as the model host serves a checkpoint: the run's training
-    transform (`transform`, the loader's own), the model, and the run's action codec."""
-    from vla_jax.eval.policies import TrainedPolicy
-    from vla_jax.serve.checkpoint_policy import CheckpointPolicy
-
-    codec = ActionCodec.from_stats(stats, config.actions.kind, config.actions.n_components,
-                                   config.actions.normalization)
-    served = CheckpointPolicy(model_config(config, stats), params, codec, transform, config.data.cameras, config.size)
-    return TrainedPolicy(served, name=config.arm)
