@@ -37,3 +37,17 @@ def test_ablation_run_writes_closed_loop_columns_beside_baselines(data_root, tmp
     assert set(baselines["scripted"]) == expected and "compact_l1" in baselines["mean action"]
     rows = list(csv.DictReader(open(exp_dir / "results.csv")))
     assert any("closed_loop/pick/B/success_rate" in key for key in rows[0])
+
+
+def test_command_line_evaluates_a_run_directory(data_root, tmp_path):
+    from vla_jax.eval.__main__ import main as evaluate_main
+
+    assert main(["--exp", "ablation_film", "--size", "tiny", "--workdir", str(tmp_path), "--set", f"data.root={data_root}"]) == 0
+    run = tmp_path / "ablation_film" / "full" / "seed_0"
+    out = tmp_path / "cli"
+    assert evaluate_main(["--checkpoint", str(run), "--out", str(out), "--set", "n_worlds=2", "--set", "rollout.max_steps=2",
+                          "--set", "rollout.videos=1"]) == 0
+    metrics = json.load(open(out / "closed_loop.json"))
+    assert metrics["closed_loop/pick/all/episodes"] == 2.0  # the run's own task and collaborator
+    assert "| full | 0.00 [0.00, 0.66] (n=2)" in (out / "closed_loop.md").read_text()
+    assert [p.name for p in (out / "videos").iterdir()] == ["full_pick_A_world0_timed_out.mp4"]

@@ -19,7 +19,7 @@ from vla_jax.config.overrides import to_dict
 from vla_jax.data.loader import Loader, LoaderConfig, LoaderState
 from vla_jax.data.stats import read_stats
 from vla_jax.experiment.config import RunConfig
-from vla_jax.experiment.datasets import heldout_datasets, training_dataset
+from vla_jax.experiment.datasets import heldout_datasets, task_names, training_dataset
 from vla_jax.experiment.results import BASELINES_FILE, save_baselines, write_evaluation
 from vla_jax.models import vla
 from vla_jax.models.trainable import trainable_mask
@@ -151,6 +151,6 @@ def closed_loop_config(config: RunConfig):
     """The run's closed-loop evaluation: its own task and collaborators unless named, rendered at
     the resolution the simulator recorded its data with."""
     data = config.data
-    return config.eval.closed_loop.resolve((data.task,), data.collaborators + data.heldout_collaborators,
+    return config.eval.closed_loop.resolve(tuple(task_names(data.task)), data.collaborators + data.heldout_collaborators,
                                            data.sim_image_size)
 
