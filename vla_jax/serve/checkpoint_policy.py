@@ -117,7 +117,11 @@ class CheckpointPolicy:
             raise ValueError(f"checkpoint {directory}: meta lacks {missing}; expected {list(META_KEYS)} (the trainer writes them)")
         run = from_dict(RunConfig, meta["config"], "checkpoint meta 'config'")
         model = from_dict(vla.VLAConfig, meta["model"], "checkpoint meta 'model'")
-        state, _ = checkpoints.restore(jax.eval_shape(lambda: _fresh_state(run, model)), step)
+        try:
+            state, _ = checkpoints.restore(jax.eval_shape(lambda: _fresh_state(run, model)), step)
+        except ValueError as exc:  # orbax lists every key of a mismatched tree; keep the gist
+            raise ValueError(f"checkpoint {directory}: its parameters do not match the model code "
+                             f"(written by another version?): {str(exc)[:300]}") from None
         codec = ActionCodec.from_stats(meta["stats"], run.actions.kind, run.actions.n_components, run.actions.normalization)
         transform = ObservationTransform(model.image_size, run.data.max_prompt_len, load_tokenizer(None))
         return cls(model, state.params, codec, transform, run.data.cameras, run.size)
