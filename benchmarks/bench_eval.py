@@ -4,8 +4,9 @@ and physics, for a `small` model on the CPU (C MuJoCo engine).
     python benchmarks/bench_eval.py --worlds 8 32 --steps 32 --out runs/bench_eval.json
 
 The policy is a randomly initialised `small` VLA served through the trained-checkpoint path
-(`CheckpointPolicy`: training transforms, the model, the action codec), reading the `small`
-preset's cameras (front, top) rendered at its recording size (64 px, resized to the model's 32);
+(`CheckpointPolicy`: training transforms, the model, the action codec), reading two cameras
+(the `small` preset's count; default its hand_left + front) rendered at its recording size (64 px,
+resized to the model's 32);
 its weights do not change its cost. Dataset statistics for the codec come from random actions.
 Each batch size is warmed up first (compiling the environment step and the model is not
 counted). Two chunk schedules: open loop over the whole chunk (one query per K = 16 steps, the
@@ -87,7 +88,7 @@ def main():
     parser.add_argument("--worlds", type=int, nargs="+", default=[8, 32])
     parser.add_argument("--steps", type=int, default=32, help="control steps measured per batch size (after warm-up)")
     parser.add_argument("--render-size", type=int, default=64)
-    parser.add_argument("--cameras", nargs="+", default=["front", "top"], choices=CAMERAS)
+    parser.add_argument("--cameras", nargs="+", default=["hand_left", "front"], choices=CAMERAS)
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/bench_eval.json"))
     args = parser.parse_args()
     policy = small_policy(tuple(args.cameras))
