@@ -1,0 +1,324 @@
+"""The model host: serves a StagedPolicy over WebSocket, robust to bad input and many clients.
+
+One asyncio event loop owns the sockets; inference runs on a single worker thread, so the model
+makes one call at a time (a JAX policy on one device gains nothing from concurrent calls) while
+the loop keeps answering health checks, validating other clients' requests and rejecting bad
+ones. Requests that wait while the model is busy are batched along the world axis into the next
+call, which is where throughput under several clients comes from. Every bad request gets an error reply naming the problem and the connection stays
+open; only an oversized message (which cannot be read) or a client over the limit closes it.
+
+Timing in each reply (milliseconds, server side):
+  receive_ms    msgpack decode + validation
+  queue_ms      waiting for the inference thread (other clients' requests)
+  preprocess_ms, model_ms, decode_ms   the policy's stages (of the whole batched call)
+  server_ms     from the frame's arrival to the reply being ready (sum of the above + overhead)
+The client adds network_ms = its round trip - server_ms (transfer and both sides' encoding).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import dataclasses
+import logging
+import threading
+import time
+
+import numpy as np
+from websockets.asyncio.server import ServerConnection, serve
+from websockets.exceptions import ConnectionClosed
+
+from vla_jax.serve import protocol
+from vla_jax.serve.policy import StagedPolicy, run_policy, warmup_observation
+
+log = logging.getLogger("vla_jax.serve")
+
+
+@dataclasses.dataclass(frozen=True)
+class ServerLimits:
+    """Configurable limits; the defaults suit one robot (4 cameras at 224 px, a few worlds)."""
+
+    max_message_bytes: int = 16 * 2**20
+    max_prompt_chars: int = 256
+    max_clients: int = 8
+    max_worlds: int = 8  # worlds in one request, and in one batched policy call (a power of two
+    # wastes no padding: warm-up compiles the power-of-two batch sizes up to it)
+    idle_timeout_s: float = 300.0  # a connection that sends nothing for this long is closed
+    inference_timeout_s: float = 30.0  # a request waiting (queue + model) longer gets ERROR_TIMEOUT
+    open_timeout_s: float = 10.0  # WebSocket handshake
+    ping_interval_s: float = 20.0  # keepalive; a peer that misses a pong for as long is dropped
+
+    def __post_init__(self):
+        for field in dataclasses.fields(self):
+            if not getattr(self, field.name) > 0:
+                raise ValueError(f"ServerLimits.{field.name} must be > 0, got {getattr(self, field.name)}")
+
+
+def _ms(seconds: float) -> float:
+    return round(1e3 * seconds, 3)
+
+
+def warmup_batch_sizes(max_worlds: int) -> list[int]:
+    """Powers of two up to the first >= max_worlds: the batch shapes a padding policy compiles."""
+    sizes = [1]
+    while sizes[-1] < max_worlds:
+        sizes.append(2 * sizes[-1])
+    return sizes
+
+
+@dataclasses.dataclass
+class _Pending:
+    observation: dict
+    submitted: float
+    future: asyncio.Future
+
+    @property
+    def n_worlds(self) -> int:
+        return self.observation["proprio"].shape[0]
+
+    @property
+    def image_sizes(self) -> tuple:
+        return tuple(image.shape[1:] for image in self.observation["images"].values())
+
+
+def _merge(observations: list[dict]) -> dict:
+    """Concatenate validated observations along the world axis W."""
+    cameras = observations[0]["images"].keys()
+    return {
+        "images": {c: np.concatenate([o["images"][c] for o in observations]) for c in cameras},
+        "proprio": np.concatenate([o["proprio"] for o in observations]),
+        "prompt": [p for o in observations for p in o["prompt"]],
+    }
+
+
+class PolicyServer:
+    """Serves one policy. ``await server.run(ready)`` warms the policy up, then binds and serves
+    until ``stop``; no connection is accepted before the warm-up has finished.
+
+    Requests that arrive while the model is busy are batched into one policy call of at most
+    ``limits.max_worlds`` worlds (each reply carries ``batch_worlds``); if a batched call fails,
+    its requests are rerun one by one so only the request that broke the policy gets the error.
+    """
+
+    def __init__(self, policy: StagedPolicy, limits: ServerLimits = ServerLimits(), host: str = "127.0.0.1", port: int = 8000):
+        self.policy = policy
+        self.limits = limits
+        self.host = host
+        self.port = port
+        self.started = time.monotonic()
+        self.served = 0
+        self.clients = 0
+        self._executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
+        self._stop: asyncio.Event | None = None
+        self._queue: asyncio.Queue[_Pending] | None = None
+
+    def warmup(self, repeats: int = 2) -> float:
+        """Compile and run the policy at every warm-up batch size; returns the last call's seconds."""
+        for n_worlds in warmup_batch_sizes(self.limits.max_worlds):
+            observation = warmup_observation(self.policy.spec, n_worlds)
+            for _ in range(repeats):
+                start = time.perf_counter()
+                run_policy(self.policy, observation)
+        return time.perf_counter() - start
+
+    def metadata(self) -> dict:
+        limits = dataclasses.asdict(self.limits)
+        return {"type": "metadata", "protocol": protocol.PROTOCOL_VERSION, **self.policy.spec.to_message(), "limits": limits}
+
+    async def run(self, ready: threading.Event | None = None) -> None:
+        """Warm up, bind (``port=0`` picks a free one, stored back in ``self.port``), serve until ``stop``."""
+        self._stop = asyncio.Event()
+        self._queue = asyncio.Queue()
+        warm_s = self.warmup()
+        log.info("warmed up: a call of %d worlds takes %.1f ms", warmup_batch_sizes(self.limits.max_worlds)[-1], 1e3 * warm_s)
+        batcher = asyncio.create_task(self._batch_loop())
+        try:
+            async with serve(
+                self._handle,
+                self.host,
+                self.port,
+                max_size=self.limits.max_message_bytes,
+                open_timeout=self.limits.open_timeout_s,
+                ping_interval=self.limits.ping_interval_s,
+                ping_timeout=self.limits.ping_interval_s,
+                close_timeout=5.0,
+            ) as server:
+                self.port = server.sockets[0].getsockname()[1]
+                log.info("serving %s on ws://%s:%d", self.policy.spec.model_size, self.host, self.port)
+                if ready is not None:
+                    ready.set()
+                await self._stop.wait()
+        finally:
+            batcher.cancel()
+            self._executor.shutdown(wait=False, cancel_futures=True)
+
+    def stop(self) -> None:
+        """Ask a running server to stop (call from the server's event loop)."""
+        if self._stop is not None:
+            self._stop.set()
+
+    async def _handle(self, connection: ServerConnection) -> None:
+        if self.clients >= self.limits.max_clients:
+            reason = f"server busy: {self.clients} clients connected, limit {self.limits.max_clients}"
+            try:
+                await connection.send(protocol.pack(protocol.error_reply(protocol.ERROR_BUSY, reason)))
+                await connection.close(protocol.CLOSE_TRY_AGAIN, reason)
+            except ConnectionClosed:
+                pass
+            return
+        self.clients += 1
+        try:
+            while True:
+                try:
+                    data = await asyncio.wait_for(connection.recv(), self.limits.idle_timeout_s)
+                except TimeoutError:
+                    await connection.close(1000, f"idle for {self.limits.idle_timeout_s} s")
+                    return
+                reply = await self._reply(data, time.perf_counter())
+                # A client that left mid-request raises ConnectionClosed here; nothing else to do.
+                await connection.send(protocol.pack(reply))
+        except ConnectionClosed as exc:
+            log.info("client %s left: %s", connection.remote_address, exc)
+        finally:
+            self.clients -= 1
+
+    async def _reply(self, data: bytes | str, arrived: float) -> dict:
+        request_id = None
+        try:
+            message = protocol.unpack(data)
+            request_id = message.get("id") if isinstance(message.get("id"), int) else None
+            kind, request_id = protocol.parse_request(message)
+            if kind == "health":
+                return {"type": "health", "status": "ok", "uptime_s": round(time.monotonic() - self.started, 3), "served": self.served}
+            if kind == "metadata":
+                return self.metadata()
+            observation = protocol.validate_observation(
+                message["observation"], self.policy.spec, self.limits.max_worlds, self.limits.max_prompt_chars
+            )
+        except protocol.ProtocolError as exc:
+            return protocol.error_reply(exc.code, exc.message, request_id)
+        validated = time.perf_counter()
+        pending = _Pending(observation, validated, asyncio.get_running_loop().create_future())
+        self._queue.put_nowait(pending)
+        try:
+            actions, timing, batch_worlds = await asyncio.wait_for(asyncio.shield(pending.future), self.limits.inference_timeout_s)
+        except TimeoutError:
+            pending.future.cancel()  # the batcher skips it if it has not started yet
+            return protocol.error_reply(
+                protocol.ERROR_TIMEOUT, f"inference took longer than {self.limits.inference_timeout_s} s", request_id
+            )
+        except protocol.ProtocolError as exc:  # the policy found the input invalid (e.g. a prompt too long in tokens)
+            return protocol.error_reply(exc.code, exc.message, request_id)
+        except Exception as exc:  # the policy failed on this input; report it and keep serving
+            log.warning("policy failed on request %s: %r", request_id, exc)
+            return protocol.error_reply(protocol.ERROR_INTERNAL, f"policy failed: {type(exc).__name__}: {exc}", request_id)
+        self.served += 1
+        timing = {"receive_ms": _ms(validated - arrived), **timing, "server_ms": _ms(time.perf_counter() - arrived)}
+        return {"type": "actions", "id": request_id, "actions": actions, "timing": timing, "batch_worlds": batch_worlds}
+
+    async def _batch_loop(self) -> None:
+        """Take waiting requests (in arrival order, up to max_worlds worlds, same image sizes) and
+        run them as one policy call."""
+        carry = None
+        while True:
+            batch = [carry if carry is not None else await self._queue.get()]
+            carry = None
+            worlds = batch[0].n_worlds
+            while not self._queue.empty():
+                pending = self._queue.get_nowait()
+                # images of another resolution cannot share the call's arrays
+                if worlds + pending.n_worlds > self.limits.max_worlds or pending.image_sizes != batch[0].image_sizes:
+                    carry = pending
+                    break
+                batch.append(pending)
+                worlds += pending.n_worlds
+            batch = [p for p in batch if not p.future.done()]  # timed out while waiting
+            if batch:
+                await self._run_batch(batch)
+
+    async def _run_batch(self, batch: list[_Pending]) -> None:
+        started = time.perf_counter()
+        try:
+            actions, timing = await asyncio.get_running_loop().run_in_executor(
+                self._executor, self._infer, [p.observation for p in batch]
+            )
+        except Exception as exc:
+            if len(batch) > 1:  # rerun one by one so only the request that broke the policy fails
+                for pending in batch:
+                    await self._run_batch([pending])
+            elif not batch[0].future.done():
+                batch[0].future.set_exception(exc)
+            return
+        worlds = sum(p.n_worlds for p in batch)
+        offset = 0
+        for pending in batch:
+            if not pending.future.done():
+                timing_here = {"queue_ms": _ms(started - pending.submitted), **timing}
+                pending.future.set_result((actions[offset : offset + pending.n_worlds], timing_here, worlds))
+            offset += pending.n_worlds
+
+    def _infer(self, observations: list[dict]) -> tuple[np.ndarray, dict]:
+        """Runs on the policy thread: one policy call over the concatenated observations."""
+        start = time.perf_counter()
+        observation = _merge(observations) if len(observations) > 1 else observations[0]
+        inputs = self.policy.preprocess(observation)
+        preprocessed = time.perf_counter()
+        outputs = self.policy.model(inputs)
+        modelled = time.perf_counter()
+        actions = np.asarray(self.policy.decode(outputs, observation))
+        decoded = time.perf_counter()
+        spec = self.policy.spec
+        expected = (observation["proprio"].shape[0], spec.action_chunk, spec.action_dim)
+        if actions.shape != expected or actions.dtype != np.float32:
+            raise RuntimeError(f"policy returned {actions.dtype} {list(actions.shape)}, contract is float32 {list(expected)}")
+        if not np.all(np.isfinite(actions)):
+            raise RuntimeError("policy returned NaN or infinite actions")
+        timing = {
+            "preprocess_ms": _ms(preprocessed - start),
+            "model_ms": _ms(modelled - preprocessed),
+            "decode_ms": _ms(decoded - modelled),
+        }
+        return actions, timing
+
+
+class ServerThread:
+    """Runs a PolicyServer on its own event loop in a background thread (tests, the demo).
+
+    ``with ServerThread(server) as running: running.port`` -- started and warmed up on entry,
+    stopped and joined on exit.
+    """
+
+    def __init__(self, server: PolicyServer, start_timeout_s: float = 30.0):
+        self.server = server
+        self.start_timeout_s = start_timeout_s
+        self._loop = asyncio.new_event_loop()
+        self._ready = threading.Event()
+        self._thread = threading.Thread(target=self._main, name="policy-server", daemon=True)
+        self._error: BaseException | None = None
+
+    def _main(self) -> None:
+        try:
+            self._loop.run_until_complete(self.server.run(self._ready))
+        except BaseException as exc:  # surfaced to the starting thread
+            self._error = exc
+            self._ready.set()
+        finally:
+            self._loop.close()
+
+    @property
+    def port(self) -> int:
+        return self.server.port
+
+    @property
+    def uri(self) -> str:
+        return f"ws://{self.server.host}:{self.server.port}"
+
+    def __enter__(self) -> "ServerThread":
+        self._thread.start()
+        if not self._ready.wait(self.start_timeout_s) or self._error is not None:
+            raise RuntimeError(f"policy server did not start: {self._error!r}")
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self._loop.call_soon_threadsafe(self.server.stop)
+        self._thread.join(timeout=10.0)
