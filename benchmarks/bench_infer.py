@@ -1,0 +1,135 @@
+"""Inference latency of the whole predict path at batch 1, against the card's FLOP floor.
+
+    python benchmarks/bench_infer.py --size paper --images 1 2 4 --out infer.json
+
+For each image count: random bf16 weights (LoRA merged), a uint8 observation on the host, and
+`vla_jax.models.inference.make_predict`'s compiled program (pixel normalisation, SigLIP, DINOv2,
+projector, LLaMA, action head, codec decode); the timed call goes from host numpy to a host numpy
+[1, K, 23] chunk. Also timed: the same program on inputs already on the device ("device"), which
+separates the transfers from the model. The floor is the call's matmul FLOPs (vla_jax.models.flops)
+over the card's bf16 matmul rate measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.harness import (environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
+                                random_params, time_calls, write_json)
+from vla_jax.actions.codec import ActionCodec, fit_pca
+from vla_jax.actions.normalize import NormStats
+from vla_jax.models import flops, inference, vla
+from vla_jax.models.sizes import get_config
+
+
+def synthetic_codec(action_dim: int, seed: int = 0) -> ActionCodec:
+    """A compact codec with statistics of random data (speed does not depend on their values)."""
+    rng = np.random.default_rng(seed)
+    pca = fit_pca(rng.normal(size=(512, 16)), n_components=action_dim - 6)
+    stats = NormStats.compute(rng.normal(size=(512, action_dim)))
+    return ActionCodec("compact", "bounds", False, stats, pca)
+
+
+def synthetic_observation(config: vla.VLAConfig, num_images: int, prompt_length: int, seed: int) -> dict:
+    rng = np.random.default_rng(seed)
+    r, h = config.image_size, config.proprio_history
+    proprio = rng.normal(size=(1, h, 23)).astype(np.float32)
+    proprio[..., 3:7] /= np.linalg.norm(proprio[..., 3:7], axis=-1, keepdims=True)
+    return {"images": rng.integers(0, 256, (1, num_images, r, r, 3), dtype=np.uint8),
+            "tokens": rng.integers(3, config.llm.vocab_size, (1, prompt_length), dtype=np.int32),
+            "token_mask": np.ones((1, prompt_length), bool), "proprio": proprio}
+
+
+def use_attention(implementation: str | None) -> None:
+    """Route the model's `jax.nn.dot_product_attention` calls to one implementation (None: JAX's default)."""
+    original = getattr(jax.nn.dot_product_attention, "_original", jax.nn.dot_product_attention)
+    if implementation is None:
+        jax.nn.dot_product_attention = original
+        return
+    patched = functools.partial(original, implementation=implementation)
+    patched._original = original
+    jax.nn.dot_product_attention = patched
+
+
+def model_config(size: str, scan_layers: bool) -> vla.VLAConfig:
+    config = get_config(size)
+    return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=scan_layers))
+
+
+def build_params(config: vla.VLAConfig, seed: int) -> tuple[dict, float]:
+    """Random inference parameters (bf16 at the paper size, LoRA merged) and the seconds it took."""
+    start = time.perf_counter()
+    abstract = jax.eval_shape(lambda: vla.init(jax.random.key(0), config))
+    params = inference.inference_params(random_params(abstract, seed, dtype=config.dtype), config)
+    jax.block_until_ready(params)
+    return params, time.perf_counter() - start
+
+
+def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, rate_tflops: float) -> dict:
+    observation = synthetic_observation(config, num_images, args.prompt_length, seed=num_images)
+    start = time.perf_counter()
+    compiled = predict.lower(params, observation).compile()
+    compile_s = time.perf_counter() - start
+    host = time_calls(lambda: np.asarray(compiled(params, observation)), lambda _: None,
+                      warmup=args.warmup, iters=args.iters, desc=f"predict {num_images} img")
+    on_device = jax.device_put(observation)
+    device = time_calls(lambda: compiled(params, on_device), jax.block_until_ready,
+                        warmup=args.warmup, iters=args.iters, desc=f"device {num_images} img")
+    out = np.asarray(compiled(params, observation))
+    count = flops.count_flops(config, batch_size=1, num_images=num_images, prompt_length=args.prompt_length,
+                              lora=False, hand_head=False).forward
+    floor_s = count / (rate_tflops * 1e12)
+    row = {"images": num_images, "batch": 1, "compile_s": compile_s, "predict": host, "device": device,
+           "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "flops": count,
+           "floor_s": floor_s, "ratio_to_floor": host["median_s"] / floor_s,
+           "device_ratio_to_floor": device["median_s"] / floor_s,
+           "tflops_per_s": count / host["median_s"] / 1e12}
+    print(f"infer images={num_images}  predict {1e3 * host['median_s']:.2f} ms  device {1e3 * device['median_s']:.2f} ms  "
+          f"floor {1e3 * floor_s:.2f} ms  ratio {row['ratio_to_floor']:.2f}  compile {compile_s:.0f} s")
+    if args.profile and num_images == args.profile_images:
+        jax.profiler.start_trace(args.profile, create_perfetto_trace=True)
+        for _ in range(3):
+            jax.block_until_ready(compiled(params, on_device))
+        jax.profiler.stop_trace()
+    return row
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--size", default="paper")
+    parser.add_argument("--images", type=int, nargs="*", default=[1, 2, 4])
+    parser.add_argument("--prompt-length", type=int, default=32)
+    parser.add_argument("--scan-layers", action="store_true", help="lax.scan over stacked LLM layers (default: unrolled)")
+    parser.add_argument("--attention", choices=("default", "xla", "cudnn"), default="default")
+    parser.add_argument("--warmup", type=int, default=5)
+    parser.add_argument("--iters", type=int, default=50)
+    parser.add_argument("--profile", default=None, help="directory for a jax.profiler trace of 3 calls")
+    parser.add_argument("--profile-images", type=int, default=2)
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+
+    use_attention(None if args.attention == "default" else args.attention)
+    config = model_config(args.size, args.scan_layers)
+    rate = measured_matmul_tflops()
+    print(f"bf16 matmul rate {rate:.0f} TFLOP/s")
+    params, build_s = build_params(config, seed=0)
+    predict = inference.make_predict(config, synthetic_codec(config.action_dim))
+    record = environment({"benchmark": "infer", "size": args.size, "prompt_length": args.prompt_length,
+                          "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
+                          "matmul_tflops": rate, "param_build_s": build_s,
+                          "params": int(sum(x.size for x in jax.tree.leaves(params)))})
+    record["results"] = [bench(config, params, predict, n, args, rate) for n in args.images]
+    record["peak_memory_bytes"] = jax_peak_memory_bytes()
+    write_json(args.out, record)
+    return record
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,72 @@
+"""The fast inference path: observation -> decoded raw action chunk in one compiled program.
+
+Array letters: B batch, N images, R image side, L prompt length, H proprio history, K chunk,
+A action dim.
+
+What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/PERFORMANCE.md):
+- LoRA is merged into the kernels once (`inference_params`), so a call runs the base matmuls only;
+- every parameter is cast once to the activation dtype (bfloat16 at the `paper` size): no
+  per-call casts of a 7B tree, half the bytes of float32 weights read per call;
+- images travel to the device as uint8 (a quarter of the bytes of float32, and one copy instead
+  of one per encoder) and are normalised on the device, fused into the patch embeddings;
+- the hand head (a training-time auxiliary) is not run, and the action codec's decode runs inside
+  the same program, so one call returns the raw 23-D chunk with no further device round trip.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Mapping
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vla_jax.actions.codec import ActionCodec
+from vla_jax.models import vla
+from vla_jax.models.lora import merge_lora
+
+# The per-encoder pixel normalisations (the same numbers as the training transforms use).
+SIGLIP_MEAN, SIGLIP_STD = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)
+IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
+
+
+def inference_params(params: dict, config: vla.VLAConfig) -> dict:
+    """Merged LoRA, every floating leaf in the config's activation dtype: the tree `predict` runs on."""
+    dtype = jnp.dtype(config.dtype)
+    merged = merge_lora(params, config.lora)
+    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
+
+
+def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
+    """uint8 [..., 3] -> float32 (x / 255 - mean) / std, per channel."""
+    mean, std = np.asarray(mean, np.float32), np.asarray(std, np.float32)
+    return images.astype(jnp.float32) * (1.0 / (255.0 * std)) - mean / std
+
+
+def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[dict, Mapping[str, jax.Array]], jax.Array]:
+    """jit(predict)(params, observation) -> float32 [B, K, 23] raw actions.
+
+    observation: "images" uint8 [B, N, R, R, 3] (already at the model's resolution R, cameras in
+    the model's order), "tokens" int32 [B, L] and "token_mask" bool [B, L] (the tokenised prompt),
+    "proprio" float32 [B, H, 23] raw states, oldest first. `params` from `inference_params`.
+    """
+    if codec.dim != config.action_dim:
+        raise ValueError(f"make_predict: the codec decodes {codec.dim}-D actions, the model predicts {config.action_dim}")
+
+    def predict(params, observation):
+        images = observation["images"]
+        if images.dtype != jnp.uint8 or images.shape[-3:] != (config.image_size, config.image_size, 3):
+            raise ValueError(f"predict: images must be uint8 [B, N, {config.image_size}, {config.image_size}, 3], "
+                             f"got {images.dtype} {images.shape}")
+        batch = {
+            "pixels_siglip": normalize_pixels(images, SIGLIP_MEAN, SIGLIP_STD),
+            "pixels_dino": normalize_pixels(images, IMAGENET_MEAN, IMAGENET_STD),
+            "tokens": observation["tokens"], "token_mask": observation["token_mask"],
+            "proprio": observation["proprio"],
+            "proprio_pad": jnp.zeros(observation["proprio"].shape[:2], bool),
+        }
+        outputs, _ = vla.apply(params, batch, config, train=False, hand_head=False)
+        state = observation["proprio"][:, -1].astype(jnp.float32)
+        return codec.decode(outputs["actions"], state)
+
+    return jax.jit(predict)
