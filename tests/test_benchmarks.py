@@ -1,0 +1,97 @@
+"""Each benchmark runs at the `tiny` size on the CPU for a few iterations, so none can rot; the
+numbers they write are checked for the relations that must hold whatever the machine."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from benchmarks import bench_infer, bench_peer_torch, bench_train, harness
+from vla_jax.models import flops, inference, vla
+from vla_jax.models.sizes import get_config
+
+
+def test_time_calls_reports_the_median_of_synchronised_calls():
+    ticks = iter(range(100))
+    synced = []
+    timing = harness.time_calls(lambda: next(ticks), synced.append, warmup=2, iters=5)
+    assert synced == list(range(7))  # every call, warm-up included, was waited for
+    assert timing["iters"] == 5 and len(timing["samples_s"]) == 5
+    assert timing["p10_s"] <= timing["median_s"] <= timing["p90_s"]
+
+
+def test_random_params_have_the_shapes_and_dtypes_asked_for_and_are_not_zero():
+    abstract = {"a": jax.ShapeDtypeStruct((3, 4), np.float32), "b": {"c": jax.ShapeDtypeStruct((5,), np.float32)}}
+    params = harness.random_params(abstract, seed=1, dtype="bfloat16")
+    assert params["a"].shape == (3, 4) and params["b"]["c"].dtype == np.dtype("bfloat16")
+    assert np.all(np.asarray(params["a"], np.float32) != 0)
+
+
+def test_predict_equals_the_model_on_host_preprocessed_inputs():
+    """The fast path (merged, cast once, uint8 normalised on device, decode fused) computes the same
+    chunk as the unmerged float32 model on inputs normalised by hand."""
+    config = get_config("tiny")
+    params = vla.init(jax.random.key(3), config)
+    # Non-zero adapters and FiLM, so merging has something to fold in.
+    params = jax.tree_util.tree_map_with_path(
+        lambda path, x: x + 0.05 * jax.random.normal(jax.random.key(len(path)), x.shape), params)
+    codec = bench_infer.synthetic_codec(config.action_dim)
+    observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=0)
+    fast = np.asarray(inference.make_predict(config, codec)(inference.inference_params(params, config), observation))
+    images = observation["images"].astype(np.float32) / 255.0
+    batch = {"pixels_siglip": (images - 0.5) / 0.5,
+             "pixels_dino": (images - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225]),
+             "tokens": observation["tokens"], "token_mask": observation["token_mask"],
+             "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
+    outputs, _ = vla.apply(params, batch, config, train=False, hand_head=False)
+    reference = np.asarray(codec.decode(outputs["actions"], observation["proprio"][:, -1]))
+    assert fast.shape == (1, config.chunk, 23)
+    np.testing.assert_allclose(fast, reference, rtol=1e-4, atol=1e-4)
+
+
+def test_bench_infer_tiny(tmp_path):
+    out = tmp_path / "infer.json"
+    bench_infer.main(["--size", "tiny", "--images", "1", "--warmup", "1", "--iters", "2", "--out", str(out)])
+    record = json.loads(out.read_text())
+    (row,) = record["results"]
+    assert row["output_shape"] == [1, 4, 23] and row["output_finite"]
+    assert row["flops"] == flops.count_flops(get_config("tiny"), batch_size=1, num_images=1, prompt_length=32,
+                                             lora=False, hand_head=False).forward
+    assert row["ratio_to_floor"] == pytest.approx(row["predict"]["median_s"] / row["floor_s"])
+    assert record["matmul_tflops"] > 0
+
+
+def test_bench_train_tiny(tmp_path):
+    out = tmp_path / "train.json"
+    # Two steps per device on the suite's fake CPU devices; the scanned, rematerialised layout.
+    bench_train.main(["--size", "tiny", "--images", "2", "--batch-size", "1", "--warmup", "1", "--iters", "2",
+                      "--scan-layers", "--remat-policy", "nothing_saveable", "--out", str(out)])
+    record = json.loads(out.read_text())
+    (row,) = record["results"]
+    assert row["batch"] == jax.device_count() and row["loss_finite"]
+    assert row["samples_per_s"] == pytest.approx(row["batch"] / row["median_s"])
+    assert 0 < row["mfu"]
+    assert record["trainable_params"] + record["frozen_params"] == sum(
+        x.size for x in jax.tree.leaves(jax.eval_shape(lambda: vla.init(jax.random.key(0), get_config("tiny")))))
+
+
+def test_bench_peer_torch_tiny(tmp_path):
+    out = tmp_path / "peer.json"
+    bench_peer_torch.main(["--size", "tiny", "--images", "1", "--train-images", "2", "--warmup", "1",
+                           "--iters", "2", "--train-iters", "2", "--out", str(out)])
+    record = json.loads(out.read_text())
+    assert record["inference"][0]["median_s"] > 0
+    (train,) = record["training"]
+    assert train["samples_per_s"] > 0
+    # The peer trains what ours trains, less the hand head (OFT has none) and the FiLM of each ViT's
+    # last block, which the peer never builds because that block's output is not used.
+    config = get_config("tiny")
+    abstract = jax.eval_shape(lambda: vla.init(jax.random.key(0), config))
+    from flax import traverse_util
+    from vla_jax.models.trainable import trainable_mask
+    mask = traverse_util.flatten_dict(trainable_mask(abstract))
+    leaves = traverse_util.flatten_dict(abstract)
+    ours = sum(leaves[k].size for k in leaves if mask[k] and k[0] != "hand_head"
+               and not ("film" in k and k[1] == f"blocks_{getattr(config, k[0]).depth - 1}"))
+    assert train["trainable_params"] == ours
