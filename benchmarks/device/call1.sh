@@ -1,17 +1,17 @@
 #!/bin/bash
-# Device call 1: environment, PyTorch peer, inference variants, training at batch 6.
+# Device call 1: environment, PyTorch peer, inference (cuDNN vs XLA attention), training at batch 6.
 set -u
 export PYTHONUNBUFFERED=1 PYTHONPATH=$PWD TF_CPP_MIN_LOG_LEVEL=2
 R=$OUT/r; mkdir -p $R
 pack() { tar czf $OUT/results.tar.gz -C $OUT r; }
 step() { local name=$1 limit=$2; shift 2; echo "=== $name $(date +%T)"; local t0=$SECONDS
-  timeout $limit "$@" > $R/$name.log 2>&1; echo "rc=$? ${name} $((SECONDS-t0))s" | tee -a $R/summary.txt; grep -E "^(peer|infer|train|bf16|largest)" $R/$name.log; pack; }
+  timeout $limit "$@" > $R/$name.log 2>&1; echo "rc=$? ${name} $((SECONDS-t0))s" | tee -a $R/summary.txt; grep -E "^(peer|infer|train|bf16|largest)" $R/$name.log; tail -3 $R/$name.log; pack; }
 nvidia-smi --query-gpu=name,memory.total,clocks.sm,clocks.max.sm,power.limit,driver_version --format=csv > $R/gpu.txt
-python3 -c "import jax, jaxlib, flax, optax, torch, transformers, timm, peft; print(jax.__version__, flax.__version__, optax.__version__, torch.__version__, transformers.__version__, timm.__version__, peft.__version__, jax.devices()); print(jax.lib.xla_bridge.get_backend().platform_version)" >> $R/gpu.txt 2>&1
+python3 -c "import jax, flax, optax, torch, transformers, timm, peft; print(jax.__version__, flax.__version__, optax.__version__, torch.__version__, transformers.__version__, timm.__version__, peft.__version__, jax.devices())" >> $R/gpu.txt 2>&1
 cat $R/gpu.txt
-step peer 170 python3 -m benchmarks.bench_peer_torch --size paper --iters 30 --train-iters 10 --out $R/peer.json
-step infer_cudnn 200 python3 -m benchmarks.bench_infer --size paper --images 2 1 4 --attention cudnn --profile /tmp/prof --out $R/infer_cudnn.json
+step peer 150 python3 -m benchmarks.bench_peer_torch --size paper --iters 30 --train-iters 8 --warmup 3 --out $R/peer.json
+step infer_cudnn 170 python3 -m benchmarks.bench_infer --size paper --images 2 1 4 --attention cudnn --iters 40 --profile /tmp/prof --out $R/infer_cudnn.json
 f=$(find /tmp/prof -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/infer_trace.json.gz
-step infer_xla 100 python3 -m benchmarks.bench_infer --size paper --images 2 --attention xla --out $R/infer_xla.json
-step infer_scan 90 python3 -m benchmarks.bench_infer --size paper --images 2 --attention cudnn --scan-layers --out $R/infer_scan.json
+step infer_xla 75 python3 -m benchmarks.bench_infer --size paper --images 2 --attention xla --iters 40 --out $R/infer_xla.json
+step train_scan 175 env XLA_PYTHON_CLIENT_MEM_FRACTION=0.94 python3 -m benchmarks.bench_train --size paper --images 2 4 --scan-layers --attention cudnn --iters 8 --out $R/train_scan.json
 pack
