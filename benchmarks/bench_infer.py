@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from benchmarks.harness import (environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
+from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
                                 random_params, time_calls, write_json)
 from vla_jax.actions.codec import ActionCodec, fit_pca
 from vla_jax.actions.normalize import NormStats
@@ -115,6 +115,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
+    enable_compilation_cache()
     use_attention(None if args.attention == "default" else args.attention)
     config = model_config(args.size, args.scan_layers)
     rate = measured_matmul_tflops()

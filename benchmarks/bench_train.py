@@ -22,9 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import traverse_util
+from tqdm import tqdm
 
 from benchmarks.bench_infer import use_attention
-from benchmarks.harness import (environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
+from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
                                 random_params, time_calls, write_json)
 from vla_jax.models import flops, vla
 from vla_jax.models.sizes import get_config
@@ -118,14 +119,17 @@ def bench(config, parallel, step_fn, holder: dict, num_images: int, batch_size: 
     return row
 
 
-def largest_batch(config, parallel, step_fn, holder, num_images: int, args, rate: float) -> dict:
-    """Fit temp memory(batch) = a + c * batch from two compiles, then run the largest batch predicted to fit."""
+def largest_batch(config, parallel, step_fn, holder, num_images: int, known: dict, args, rate: float) -> dict:
+    """Fit the program's memory(batch) = fixed + per_sample * batch through two compiled sizes (`known`
+    holds memory analyses already made), then run the largest batch predicted to fit."""
     limit = (jax.devices()[0].memory_stats() or {}).get("bytes_limit")
-    probes = {}
+    probes = dict(known)
     for b in args.fit_probe:
-        batch = parallel.shard_batch(synthetic_batch(config, b, num_images, args.prompt_length, seed=b))
-        _, _, memory = compiled_step(step_fn, holder["state"], batch)
-        probes[b] = memory
+        if len(probes) >= 2:
+            break
+        if b not in probes:
+            batch = parallel.shard_batch(synthetic_batch(config, b, num_images, args.prompt_length, seed=b))
+            probes[b] = compiled_step(step_fn, holder["state"], batch)[2]
     (b0, m0), (b1, m1) = sorted(probes.items())[:2]
     need = lambda m: m["argument_bytes"] + m["temp_bytes"] + m["output_bytes"] - m["alias_bytes"]
     per_sample = (need(m1) - need(m0)) / (b1 - b0)
@@ -137,6 +141,33 @@ def largest_batch(config, parallel, step_fn, holder, num_images: int, args, rate
         result["run"] = bench(config, parallel, step_fn, holder, num_images, predicted, args, rate)
     print(f"largest batch ({num_images} images): predicted {predicted}")
     return result
+
+
+def trainer_loop(config, parallel, step_fn, holder, num_images: int, batch_size: int, args) -> dict:
+    """The trainer's own loop (vla_jax.train.trainer.train): each step shards a host batch and fetches
+    its metrics to the host (the loss check), here over a fixed pool of random batches whose random
+    targets the model can only memorise, so the loss must fall. Times the three parts of a step."""
+    pool = [synthetic_batch(config, batch_size, num_images, args.prompt_length, seed=1000 + i)
+            for i in range(args.loop_pool)]
+    compiled = step_fn.lower(holder["state"], parallel.shard_batch(pool[0])).compile()
+    losses, shard_s, dispatch_s, fetch_s = [], [], [], []
+    for step in tqdm(range(args.loop_steps), desc="trainer loop"):
+        t0 = time.perf_counter()
+        batch = parallel.shard_batch(pool[step % len(pool)])
+        t1 = time.perf_counter()
+        holder["state"], metrics = compiled(holder["state"], batch)
+        t2 = time.perf_counter()
+        losses.append(float(parallel.fetch(metrics)["loss"]))
+        t3 = time.perf_counter()
+        shard_s.append(t1 - t0), dispatch_s.append(t2 - t1), fetch_s.append(t3 - t2)
+    median = lambda xs: float(np.median(xs[3:]))
+    step_s = median([a + b + c for a, b, c in zip(shard_s, dispatch_s, fetch_s)])
+    head, tail = float(np.mean(losses[:10])), float(np.mean(losses[-10:]))
+    print(f"train loop images={num_images} batch={batch_size}  {1e3 * step_s:.0f} ms/step  loss {head:.3f} -> {tail:.3f}")
+    return {"images": num_images, "batch": batch_size, "steps": args.loop_steps, "pool": args.loop_pool,
+            "step_s": step_s, "samples_per_s": batch_size / step_s, "shard_s": median(shard_s),
+            "dispatch_s": median(dispatch_s), "fetch_wait_s": median(fetch_s), "losses": losses,
+            "loss_first10": head, "loss_last10": tail}
 
 
 def main(argv=None) -> dict:
@@ -151,10 +182,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--iters", type=int, default=10)
     parser.add_argument("--fit", type=int, nargs="*", default=[], help="image counts to find the largest batch for")
-    parser.add_argument("--fit-probe", type=int, nargs=2, default=[6, 12])
+    parser.add_argument("--fit-probe", type=int, nargs="*", default=[12, 24])
+    parser.add_argument("--loop-steps", type=int, default=0, help="run the trainer's loop this many steps")
+    parser.add_argument("--loop-pool", type=int, default=8)
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
+    enable_compilation_cache()
     use_attention(None if args.attention == "default" else args.attention)
     config = model_config(args.size, args.scan_layers, args.remat_policy)
     rate = measured_matmul_tflops()
@@ -173,7 +207,11 @@ def main(argv=None) -> dict:
                           "trainable_params": int(sum(x.size for x in jax.tree.leaves(holder["state"].trainable))),
                           "frozen_params": int(sum(x.size for x in jax.tree.leaves(holder["state"].frozen)))})
     record["results"] = [bench(config, parallel, step_fn, holder, n, global_batch, args, rate) for n in args.images]
-    record["largest_batch"] = [largest_batch(config, parallel, step_fn, holder, n, args, rate) for n in args.fit]
+    known = {n: {r["batch"]: r["memory_analysis"] for r in record["results"] if r["images"] == n and r.get("memory_analysis")}
+             for n in args.fit}
+    record["largest_batch"] = [largest_batch(config, parallel, step_fn, holder, n, known[n], args, rate) for n in args.fit]
+    record["trainer_loop"] = (trainer_loop(config, parallel, step_fn, holder, args.images[0], global_batch, args)
+                              if args.loop_steps else None)
     write_json(args.out, record)
     return record
 

@@ -67,6 +67,15 @@ def write_json(path: str | os.PathLike | None, record: dict) -> None:
     print(f"wrote {path}")
 
 
+def enable_compilation_cache(directory: str = "/tmp/vla_jax_compile_cache") -> None:
+    """JAX's persistent compilation cache, so a program compiled twice (AOT and through jit, or in two
+    benchmark processes of one session) compiles once."""
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", directory)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def jax_device_info() -> dict:
     import jax
 

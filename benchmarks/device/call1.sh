@@ -12,6 +12,6 @@ cat $R/gpu.txt
 step peer 150 python3 -m benchmarks.bench_peer_torch --size paper --iters 30 --train-iters 8 --warmup 3 --out $R/peer.json
 step infer_cudnn 170 python3 -m benchmarks.bench_infer --size paper --images 2 1 4 --attention cudnn --iters 40 --profile /tmp/prof --out $R/infer_cudnn.json
 f=$(find /tmp/prof -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/infer_trace.json.gz
-step infer_xla 75 python3 -m benchmarks.bench_infer --size paper --images 2 --attention xla --iters 40 --out $R/infer_xla.json
 step train_scan 175 env XLA_PYTHON_CLIENT_MEM_FRACTION=0.94 python3 -m benchmarks.bench_train --size paper --images 2 4 --scan-layers --attention cudnn --iters 8 --out $R/train_scan.json
+step infer_xla 75 python3 -m benchmarks.bench_infer --size paper --images 2 --attention xla --iters 40 --out $R/infer_xla.json
 pack
