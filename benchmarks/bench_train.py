@@ -206,12 +206,15 @@ def main(argv=None) -> dict:
                           "state_build_s": build_s, "batch_per_device": per_device,
                           "trainable_params": int(sum(x.size for x in jax.tree.leaves(holder["state"].trainable))),
                           "frozen_params": int(sum(x.size for x in jax.tree.leaves(holder["state"].frozen)))})
-    record["results"] = [bench(config, parallel, step_fn, holder, n, global_batch, args, rate) for n in args.images]
+    # The trainer loop runs right after the first image count, before any larger case can fail for
+    # memory (a failed step may leave the donated state unusable).
+    record["results"] = [bench(config, parallel, step_fn, holder, args.images[0], global_batch, args, rate)]
+    record["trainer_loop"] = (trainer_loop(config, parallel, step_fn, holder, args.images[0], global_batch, args)
+                              if args.loop_steps else None)
+    record["results"] += [bench(config, parallel, step_fn, holder, n, global_batch, args, rate) for n in args.images[1:]]
     known = {n: {r["batch"]: r["memory_analysis"] for r in record["results"] if r["images"] == n and r.get("memory_analysis")}
              for n in args.fit}
     record["largest_batch"] = [largest_batch(config, parallel, step_fn, holder, n, known[n], args, rate) for n in args.fit]
-    record["trainer_loop"] = (trainer_loop(config, parallel, step_fn, holder, args.images[0], global_batch, args)
-                              if args.loop_steps else None)
     write_json(args.out, record)
     return record
 

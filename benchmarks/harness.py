@@ -10,7 +10,6 @@ process that never initialises JAX's GPU allocator.
 from __future__ import annotations
 
 import datetime
-import functools
 import json
 import os
 import platform
@@ -93,19 +92,20 @@ def jax_peak_memory_bytes() -> int | None:
 
 def random_params(abstract: Any, seed: int, dtype: Any = None, scale: float = 0.02) -> Any:
     """A parameter tree of the given shapes filled with N(0, scale^2) values (never zeros, which
-    can run faster than real data), in `dtype` (None: each leaf's own). Generated on the device,
-    one leaf at a time, so a 7B tree never needs a float32 copy."""
+    can run faster than real data), in `dtype` (None: each leaf's own). One compiled program makes
+    every leaf on the device in its final dtype, so a 7B tree never needs a float32 copy."""
     import jax
     import jax.numpy as jnp
 
     leaves, treedef = jax.tree.flatten(abstract)
-    keys = jax.random.split(jax.random.key(seed), len(leaves))
+    specs = [(tuple(leaf.shape), jnp.dtype(dtype or leaf.dtype)) for leaf in leaves]
 
-    @functools.partial(jax.jit, static_argnums=(1, 2))
-    def fill(key, shape, leaf_dtype):
-        return (scale * jax.random.normal(key, shape, jnp.float32)).astype(leaf_dtype)
+    @jax.jit
+    def fill(key):
+        keys = jax.random.split(key, len(specs))
+        return [(scale * jax.random.normal(k, shape, jnp.float32)).astype(d) for k, (shape, d) in zip(keys, specs)]
 
-    return jax.tree.unflatten(treedef, [fill(k, leaf.shape, jnp.dtype(dtype or leaf.dtype)) for k, leaf in zip(keys, leaves)])
+    return jax.tree.unflatten(treedef, fill(jax.random.key(seed)))
 
 
 def measured_matmul_tflops(size: int = 8192, batch: int = 8, iters: int = 20) -> float:

@@ -32,10 +32,8 @@ def test_predict_equals_the_model_on_host_preprocessed_inputs():
     """The fast path (merged, cast once, uint8 normalised on device, decode fused) computes the same
     chunk as the unmerged float32 model on inputs normalised by hand."""
     config = get_config("tiny")
-    params = vla.init(jax.random.key(3), config)
-    # Non-zero adapters and FiLM, so merging has something to fold in.
-    params = jax.tree_util.tree_map_with_path(
-        lambda path, x: x + 0.05 * jax.random.normal(jax.random.key(len(path)), x.shape), params)
+    # Random values everywhere, adapters and FiLM included, so merging has something to fold in.
+    params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=4, scale=0.05)
     codec = bench_infer.synthetic_codec(config.action_dim)
     observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=0)
     fast = np.asarray(inference.make_predict(config, codec)(inference.inference_params(params, config), observation))
@@ -44,7 +42,7 @@ def test_predict_equals_the_model_on_host_preprocessed_inputs():
              "pixels_dino": (images - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225]),
              "tokens": observation["tokens"], "token_mask": observation["token_mask"],
              "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
-    outputs, _ = vla.apply(params, batch, config, train=False, hand_head=False)
+    outputs, _ = jax.jit(lambda p, b: vla.apply(p, b, config, train=False, hand_head=False))(params, batch)
     reference = np.asarray(codec.decode(outputs["actions"], observation["proprio"][:, -1]))
     assert fast.shape == (1, config.chunk, 23)
     np.testing.assert_allclose(fast, reference, rtol=1e-4, atol=1e-4)
