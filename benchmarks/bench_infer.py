@@ -26,6 +26,7 @@ from benchmarks.harness import (enable_compilation_cache, environment, jax_devic
 from vla_jax.actions.codec import ActionCodec, fit_pca
 from vla_jax.actions.normalize import NormStats
 from vla_jax.models import flops, inference, vla
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 
 
@@ -58,8 +59,8 @@ def use_attention(implementation: str | None) -> None:
     jax.nn.dot_product_attention = patched
 
 
-def model_config(size: str, scan_layers: bool) -> vla.VLAConfig:
-    config = get_config(size)
+def model_config(size: str, scan_layers: bool, lora_rank: int | None = None) -> vla.VLAConfig:
+    config = get_config(size) if lora_rank is None else get_config(size, lora=LoRAConfig(rank=lora_rank))
     return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=scan_layers))
 
 
@@ -106,6 +107,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--size", default="paper")
     parser.add_argument("--images", type=int, nargs="*", default=[1, 2, 4])
     parser.add_argument("--prompt-length", type=int, default=32)
+    parser.add_argument("--lora-rank", type=int, default=None, help="default: the size's own")
     parser.add_argument("--scan-layers", action="store_true", help="lax.scan over stacked LLM layers (default: unrolled)")
     parser.add_argument("--attention", choices=("default", "xla", "cudnn"), default="default")
     parser.add_argument("--warmup", type=int, default=5)
@@ -117,7 +119,7 @@ def main(argv=None) -> dict:
 
     enable_compilation_cache()
     use_attention(None if args.attention == "default" else args.attention)
-    config = model_config(args.size, args.scan_layers)
+    config = model_config(args.size, args.scan_layers, args.lora_rank)
     rate = measured_matmul_tflops()
     print(f"bf16 matmul rate {rate:.0f} TFLOP/s")
     params, build_s = build_params(config, seed=0)

@@ -34,6 +34,7 @@ from torch import nn
 
 from benchmarks.harness import environment, time_calls, write_json
 from vla_jax.models.flops import count_flops
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 from vla_jax.models.vla import PROPRIO_DIM, VLAConfig
 
@@ -236,6 +237,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--train-images", type=int, nargs="*", default=[2, 4])
     parser.add_argument("--batch-size", type=int, default=6)
     parser.add_argument("--prompt-length", type=int, default=32)
+    parser.add_argument("--lora-rank", type=int, default=None, help="default: the size's own")
     parser.add_argument("--lora-scope", choices=("all", "llm"), default="all")
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--iters", type=int, default=30)
@@ -245,7 +247,7 @@ def main(argv=None) -> dict:
 
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
     dtype = torch.bfloat16
-    config = get_config(args.size)
+    config = get_config(args.size) if args.lora_rank is None else get_config(args.size, lora=LoRAConfig(rank=args.lora_rank))
     torch.manual_seed(0)
     with torch.device(device):
         previous = torch.get_default_dtype()

@@ -28,6 +28,7 @@ from benchmarks.bench_infer import use_attention
 from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
                                 random_params, time_calls, write_json)
 from vla_jax.models import flops, vla
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.train.config import OptimizerConfig
@@ -36,8 +37,8 @@ from vla_jax.train.state import create_train_state
 from vla_jax.train.step import DataParallel, make_train_step
 
 
-def model_config(size: str, scan_layers: bool, remat_policy: str | None) -> vla.VLAConfig:
-    config = get_config(size)
+def model_config(size: str, scan_layers: bool, remat_policy: str | None, lora_rank: int | None = None) -> vla.VLAConfig:
+    config = get_config(size) if lora_rank is None else get_config(size, lora=LoRAConfig(rank=lora_rank))
     llm = dataclasses.replace(config.llm, scan_layers=scan_layers, remat_policy=remat_policy)
     return dataclasses.replace(config, llm=llm)
 
@@ -176,6 +177,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--images", type=int, nargs="*", default=[2, 4])
     parser.add_argument("--batch-size", type=int, default=6, help="per device")
     parser.add_argument("--prompt-length", type=int, default=32)
+    parser.add_argument("--lora-rank", type=int, default=None, help="default: the size's own")
     parser.add_argument("--scan-layers", action="store_true")
     parser.add_argument("--remat-policy", default=None, help="a jax.checkpoint_policies name for the LLM layers")
     parser.add_argument("--attention", choices=("default", "xla", "cudnn"), default="default")
@@ -190,7 +192,7 @@ def main(argv=None) -> dict:
 
     enable_compilation_cache()
     use_attention(None if args.attention == "default" else args.attention)
-    config = model_config(args.size, args.scan_layers, args.remat_policy)
+    config = model_config(args.size, args.scan_layers, args.remat_policy, args.lora_rank)
     rate = measured_matmul_tflops()
     parallel = DataParallel()
     optimizer = build_optimizer(OptimizerConfig(), total_steps=1000)

@@ -9,7 +9,10 @@ import pytest
 
 from benchmarks import bench_infer, bench_peer_torch, bench_train, harness
 from vla_jax.models import flops, inference, vla
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
+
+LORA_TINY = get_config("tiny", lora=LoRAConfig())  # the paper's adapters on the tiny model
 
 
 def test_time_calls_reports_the_median_of_synchronised_calls():
@@ -31,7 +34,7 @@ def test_random_params_have_the_shapes_and_dtypes_asked_for_and_are_not_zero():
 def test_predict_equals_the_model_on_host_preprocessed_inputs():
     """The fast path (merged, cast once, uint8 normalised on device, decode fused) computes the same
     chunk as the unmerged float32 model on inputs normalised by hand."""
-    config = get_config("tiny")
+    config = LORA_TINY
     # Random values everywhere, adapters and FiLM included, so merging has something to fold in.
     params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=4, scale=0.05)
     codec = bench_infer.synthetic_codec(config.action_dim)
@@ -64,27 +67,27 @@ def test_bench_train_tiny(tmp_path):
     out = tmp_path / "train.json"
     # Two steps per device on the suite's fake CPU devices; the scanned, rematerialised layout.
     bench_train.main(["--size", "tiny", "--images", "2", "--batch-size", "1", "--warmup", "1", "--iters", "2",
-                      "--scan-layers", "--remat-policy", "nothing_saveable", "--out", str(out)])
+                      "--scan-layers", "--remat-policy", "nothing_saveable", "--lora-rank", "32", "--out", str(out)])
     record = json.loads(out.read_text())
     (row,) = record["results"]
     assert row["batch"] == jax.device_count() and row["loss_finite"]
     assert row["samples_per_s"] == pytest.approx(row["batch"] / row["median_s"])
     assert 0 < row["mfu"]
     assert record["trainable_params"] + record["frozen_params"] == sum(
-        x.size for x in jax.tree.leaves(jax.eval_shape(lambda: vla.init(jax.random.key(0), get_config("tiny")))))
+        x.size for x in jax.tree.leaves(jax.eval_shape(lambda: vla.init(jax.random.key(0), LORA_TINY)))))
 
 
 def test_bench_peer_torch_tiny(tmp_path):
     out = tmp_path / "peer.json"
     bench_peer_torch.main(["--size", "tiny", "--images", "1", "--train-images", "2", "--warmup", "1",
-                           "--iters", "2", "--train-iters", "2", "--out", str(out)])
+                           "--iters", "2", "--train-iters", "2", "--lora-rank", "32", "--out", str(out)])
     record = json.loads(out.read_text())
     assert record["inference"][0]["median_s"] > 0
     (train,) = record["training"]
     assert train["samples_per_s"] > 0
     # The peer trains what ours trains, less the hand head (OFT has none) and the FiLM of each ViT's
     # last block, which the peer never builds because that block's output is not used.
-    config = get_config("tiny")
+    config = LORA_TINY
     abstract = jax.eval_shape(lambda: vla.init(jax.random.key(0), config))
     from flax import traverse_util
     from vla_jax.models.trainable import trainable_mask

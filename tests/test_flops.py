@@ -6,7 +6,10 @@ import pytest
 from flax import traverse_util
 
 from vla_jax.models import flops, vla
+from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
+
+LORA_TINY = get_config("tiny", lora=LoRAConfig())  # tiny trains from scratch; here with the paper's r=32 adapters
 
 
 def test_tiny_forward_matches_hand_count():
@@ -65,7 +68,7 @@ def _rows_of(path, config, b, n, t):
 def test_every_kernel_of_the_model_is_counted(b, n, prompt):
     """Linear FLOPs are 2 * rows * kernel size for every kernel (LoRA a and b included) in the real
     parameter tree; attention adds 4 * t^2 * width per layer and image."""
-    config = get_config("tiny")
+    config = LORA_TINY
     shapes = jax.eval_shape(lambda: vla.init(jax.random.key(0), config))
     t = config.sequence_length(n, prompt)
     linear = 0
@@ -84,7 +87,7 @@ def test_every_kernel_of_the_model_is_counted(b, n, prompt):
 
 
 def test_backward_counts_only_the_gradients_the_recipe_needs():
-    ops = {op.name: op for op in flops.matmuls(get_config("tiny"), batch_size=1, num_images=1, prompt_length=4)}
+    ops = {op.name: op for op in flops.matmuls(LORA_TINY, batch_size=1, num_images=1, prompt_length=4)}
     # A trainable head layer: input and weight gradients.
     assert ops["action_head/fc_in"].backward == 2 * (2 * 4 * 640 * 32)
     # A frozen LLM kernel: only the input gradient; its LoRA factors: both.
@@ -103,7 +106,7 @@ def test_backward_counts_only_the_gradients_the_recipe_needs():
 
 
 def test_merged_lora_removes_only_the_adapter_products():
-    config = get_config("tiny")
+    config = LORA_TINY
     kwargs = dict(batch_size=2, num_images=2, prompt_length=5, hand_head=False)
     with_lora = flops.matmuls(config, lora=True, **kwargs)
     adapters = sum(op.forward for op in with_lora if "/lora_" in op.name)
