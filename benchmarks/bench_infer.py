@@ -14,11 +14,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
@@ -48,20 +46,13 @@ def synthetic_observation(config: vla.VLAConfig, num_images: int, prompt_length:
             "token_mask": np.ones((1, prompt_length), bool), "proprio": proprio}
 
 
-def use_attention(implementation: str | None) -> None:
-    """Route the model's `jax.nn.dot_product_attention` calls to one implementation (None: JAX's default)."""
-    original = getattr(jax.nn.dot_product_attention, "_original", jax.nn.dot_product_attention)
-    if implementation is None:
-        jax.nn.dot_product_attention = original
-        return
-    patched = functools.partial(original, implementation=implementation)
-    patched._original = original
-    jax.nn.dot_product_attention = patched
-
-
-def model_config(size: str, scan_layers: bool, lora_rank: int | None = None) -> vla.VLAConfig:
+def model_config(size: str, *, scan_layers: bool = False, remat_policy: str | None = None,
+                 lora_rank: int | None = None, attention: str | None = None) -> vla.VLAConfig:
+    """The named size with the performance choices of a benchmark run (None: the size's own)."""
     config = get_config(size) if lora_rank is None else get_config(size, lora=LoRAConfig(rank=lora_rank))
-    return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=scan_layers))
+    llm = dataclasses.replace(config.llm, scan_layers=scan_layers, remat_policy=remat_policy, attention=attention)
+    return dataclasses.replace(config, llm=llm, siglip=dataclasses.replace(config.siglip, attention=attention),
+                               dino=dataclasses.replace(config.dino, attention=attention))
 
 
 def build_params(config: vla.VLAConfig, seed: int) -> tuple[dict, float]:
@@ -118,8 +109,8 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
 
     enable_compilation_cache()
-    use_attention(None if args.attention == "default" else args.attention)
-    config = model_config(args.size, args.scan_layers, args.lora_rank)
+    config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank,
+                          attention=None if args.attention == "default" else args.attention)
     rate = measured_matmul_tflops()
     print(f"bf16 matmul rate {rate:.0f} TFLOP/s")
     params, build_s = build_params(config, seed=0)

@@ -15,7 +15,6 @@ compiled programs' memory analysis (linear in batch) and confirms it with one re
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import time
 
 import jax
@@ -24,23 +23,15 @@ import numpy as np
 from flax import traverse_util
 from tqdm import tqdm
 
-from benchmarks.bench_infer import use_attention
+from benchmarks.bench_infer import model_config
 from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
                                 random_params, time_calls, write_json)
 from vla_jax.models import flops, vla
-from vla_jax.models.lora import LoRAConfig
-from vla_jax.models.sizes import get_config
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.train.config import OptimizerConfig
 from vla_jax.train.optimizer import build_optimizer
 from vla_jax.train.state import create_train_state
 from vla_jax.train.step import DataParallel, make_train_step
-
-
-def model_config(size: str, scan_layers: bool, remat_policy: str | None, lora_rank: int | None = None) -> vla.VLAConfig:
-    config = get_config(size) if lora_rank is None else get_config(size, lora=LoRAConfig(rank=lora_rank))
-    llm = dataclasses.replace(config.llm, scan_layers=scan_layers, remat_policy=remat_policy)
-    return dataclasses.replace(config, llm=llm)
 
 
 def synthetic_batch(config: vla.VLAConfig, batch_size: int, num_images: int, prompt_length: int, seed: int) -> dict:
@@ -191,8 +182,8 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
 
     enable_compilation_cache()
-    use_attention(None if args.attention == "default" else args.attention)
-    config = model_config(args.size, args.scan_layers, args.remat_policy, args.lora_rank)
+    config = model_config(args.size, scan_layers=args.scan_layers, remat_policy=args.remat_policy,
+                          lora_rank=args.lora_rank, attention=None if args.attention == "default" else args.attention)
     rate = measured_matmul_tflops()
     parallel = DataParallel()
     optimizer = build_optimizer(OptimizerConfig(), total_steps=1000)

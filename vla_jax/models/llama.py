@@ -35,11 +35,16 @@ class LlamaConfig:
     norm_eps: float = 1e-5
     scan_layers: bool = False
     remat_policy: str | None = None  # a name in jax.checkpoint_policies, e.g. "nothing_saveable"
+    # jax.nn.dot_product_attention's implementation: None (JAX's default, XLA's, which materialises
+    # the T x T scores), "xla", or "cudnn" (the fused flash kernel; GPU, bf16/fp16 only).
+    attention: str | None = None
 
     def __post_init__(self):
         if self.width % self.heads or self.heads % self.kv_heads:
             raise ValueError(f"LlamaConfig: width {self.width}, heads {self.heads}, kv_heads {self.kv_heads} "
                              "must satisfy width % heads == 0 and heads % kv_heads == 0")
+        if self.attention not in (None, "xla", "cudnn"):
+            raise ValueError(f"LlamaConfig: attention {self.attention!r} must be None, 'xla' or 'cudnn'")
         if self.remat_policy is not None and not hasattr(jax.checkpoint_policies, self.remat_policy):
             raise ValueError(f"LlamaConfig: remat_policy {self.remat_policy!r} is not in jax.checkpoint_policies")
 
@@ -90,7 +95,8 @@ class Attention(nn.Module):
         cos, sin = rotary
         q = apply_rotary(q.reshape(b, t, cfg.heads, e), cos, sin)
         k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
-        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask)
+        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask,
+                                                implementation=cfg.attention)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
             attended.reshape(b, t, cfg.heads * e))
 

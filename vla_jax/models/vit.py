@@ -40,12 +40,15 @@ class ViTConfig:
     activation: Literal["gelu", "gelu_tanh"]
     feature_block: int = -2  # python index into the blocks; -2 = OpenVLA's second-to-last
     norm_eps: float = 1e-6
+    attention: str | None = None  # jax.nn.dot_product_attention's implementation (see LlamaConfig)
 
     def __post_init__(self):
         if self.image_size % self.patch:
             raise ValueError(f"ViTConfig: image_size {self.image_size} is not a multiple of patch {self.patch}")
         if self.width % self.heads:
             raise ValueError(f"ViTConfig: width {self.width} is not divisible by heads {self.heads}")
+        if self.attention not in (None, "xla", "cudnn"):
+            raise ValueError(f"ViTConfig: attention {self.attention!r} must be None, 'xla' or 'cudnn'")
         if not -self.depth <= self.feature_block < self.depth:
             raise ValueError(f"ViTConfig: feature_block {self.feature_block} outside depth {self.depth}")
 
@@ -83,7 +86,7 @@ class ViTBlock(nn.Module):
         h = layer_norm(x, cfg.norm_eps, "norm1")
         qkv = Dense(3 * d, self.lora, dtype=self.dtype, name="qkv")(h)
         q, k, v = jnp.split(qkv.reshape(b, t, 3, cfg.heads, d // cfg.heads), 3, axis=2)
-        attended = jax.nn.dot_product_attention(q[:, :, 0], k[:, :, 0], v[:, :, 0])
+        attended = jax.nn.dot_product_attention(q[:, :, 0], k[:, :, 0], v[:, :, 0], implementation=cfg.attention)
         h = Dense(d, self.lora, dtype=self.dtype, name="proj")(attended.reshape(b, t, d))
         if cfg.layer_scale:
             h = LayerScale(name="ls1")(h)
