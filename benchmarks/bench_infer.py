@@ -119,7 +119,18 @@ def main(argv=None) -> dict:
                           "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
                           "matmul_tflops": rate, "param_build_s": build_s,
                           "params": int(sum(x.size for x in jax.tree.leaves(params)))})
-    record["results"] = [bench(config, params, predict, n, args, rate) for n in args.images]
+    record["results"] = []
+    for n in args.images:
+        try:
+            record["results"].append(bench(config, params, predict, n, args, rate))
+        except Exception as error:  # cuDNN rejects some shapes at compile time; measure XLA's then
+            if config.llm.attention != "cudnn":
+                raise
+            print(f"cudnn attention failed ({str(error).splitlines()[0][:200]}); falling back to xla")
+            record["attention_fallback"] = str(error)[:500]
+            config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank, attention="xla")
+            predict = inference.make_predict(config, synthetic_codec(config.action_dim))
+            record["results"].append(bench(config, params, predict, n, args, rate))
     record["peak_memory_bytes"] = jax_peak_memory_bytes()
     write_json(args.out, record)
     return record
