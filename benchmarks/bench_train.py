@@ -89,6 +89,7 @@ def bench(config, parallel, step_fn, holder: dict, num_images: int, batch_size: 
     row = {"images": num_images, "batch": batch_size, "flops": count}
     try:
         compiled, compile_s, memory = compiled_step(step_fn, holder["state"], batch)
+        holder.setdefault("compiled", {})[(num_images, batch_size)] = compiled
         row |= {"compile_s": compile_s, "memory_analysis": memory}
 
         def one_step():
@@ -141,7 +142,9 @@ def trainer_loop(config, parallel, step_fn, holder, num_images: int, batch_size:
     targets the model can only memorise, so the loss must fall. Times the three parts of a step."""
     pool = [synthetic_batch(config, batch_size, num_images, args.prompt_length, seed=1000 + i)
             for i in range(args.loop_pool)]
-    compiled = step_fn.lower(holder["state"], parallel.shard_batch(pool[0])).compile()
+    compiled = holder.get("compiled", {}).get((num_images, batch_size))
+    if compiled is None:
+        compiled = step_fn.lower(holder["state"], parallel.shard_batch(pool[0])).compile()
     losses, shard_s, dispatch_s, fetch_s = [], [], [], []
     for step in tqdm(range(args.loop_steps), desc="trainer loop"):
         t0 = time.perf_counter()

@@ -67,14 +67,18 @@ def test_bench_train_tiny(tmp_path):
     out = tmp_path / "train.json"
     # Two steps per device on the suite's fake CPU devices; the scanned, rematerialised layout.
     bench_train.main(["--size", "tiny", "--images", "2", "--batch-size", "1", "--warmup", "1", "--iters", "2",
-                      "--scan-layers", "--remat-policy", "nothing_saveable", "--lora-rank", "32", "--out", str(out)])
+                      "--scan-layers", "--remat-policy", "nothing_saveable", "--lora-rank", "32",
+                      "--loop-steps", "4", "--loop-pool", "2", "--out", str(out)])
     record = json.loads(out.read_text())
     (row,) = record["results"]
     assert row["batch"] == jax.device_count() and row["loss_finite"]
     assert row["samples_per_s"] == pytest.approx(row["batch"] / row["median_s"])
     assert 0 < row["mfu"]
+    loop = record["trainer_loop"]
+    assert len(loop["losses"]) == 4 and np.isfinite(loop["losses"]).all()
+    assert loop["step_s"] > 0 and loop["samples_per_s"] == pytest.approx(loop["batch"] / loop["step_s"])
     assert record["trainable_params"] + record["frozen_params"] == sum(
-        x.size for x in jax.tree.leaves(jax.eval_shape(lambda: vla.init(jax.random.key(0), LORA_TINY)))))
+        x.size for x in jax.tree.leaves(jax.eval_shape(lambda: vla.init(jax.random.key(0), LORA_TINY))))
 
 
 def test_bench_peer_torch_tiny(tmp_path):
