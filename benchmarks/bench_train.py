@@ -57,8 +57,8 @@ def make_loss(config: vla.VLAConfig):
     return loss_fn
 
 
-def build_state(config: vla.VLAConfig, optimizer, parallel: DataParallel, seed: int):
-    """A step-0 train state with random weights, built leaf by leaf in the leaves' final dtypes."""
+def make_state(config: vla.VLAConfig, optimizer, seed: int):
+    """A step-0 train state with random weights, made in the leaves' final dtypes (not yet placed)."""
     abstract = jax.eval_shape(lambda: vla.init(jax.random.key(0), config))
     mask = trainable_mask(abstract)
     flat_mask = traverse_util.flatten_dict(mask)
@@ -66,10 +66,26 @@ def build_state(config: vla.VLAConfig, optimizer, parallel: DataParallel, seed: 
     shaped = traverse_util.unflatten_dict({
         key: jax.ShapeDtypeStruct(leaf.shape, jnp.float32 if flat_mask[key] else jnp.bfloat16)
         for key, leaf in flat.items()})
-    params = random_params(shaped, seed)
-    state = create_train_state(params, mask, optimizer, jax.random.key_data(jax.random.key(seed)), "bfloat16")
-    del params
-    return parallel.replicate(state)
+    return create_train_state(random_params(shaped, seed), mask, optimizer,
+                              jax.random.key_data(jax.random.key(seed)), "bfloat16")
+
+
+def build_state(config: vla.VLAConfig, optimizer, parallel: DataParallel, seed: int):
+    return parallel.replicate(make_state(config, optimizer, seed))
+
+
+def memory_plan(config, step_fn, optimizer, num_images: int, batch_size: int, args) -> dict:
+    """XLA's memory plan of the step for this backend, compiled from shapes alone (nothing is
+    allocated, so a 7B step can be planned on a CPU): arguments, outputs, temporaries, aliasing."""
+    state = jax.eval_shape(lambda: make_state(config, optimizer, 0))
+    host = synthetic_batch(config, batch_size, num_images, args.prompt_length, seed=0)
+    batch = {k: jax.ShapeDtypeStruct(v.shape, v.dtype) for k, v in host.items()}
+    _, compile_s, memory = compiled_step(step_fn, state, batch)
+    need = memory["argument_bytes"] + memory["output_bytes"] + memory["temp_bytes"] - memory["alias_bytes"]
+    print(f"plan images={num_images} batch={batch_size}  arguments {memory['argument_bytes'] / 2**30:.1f} GiB  "
+          f"temporaries {memory['temp_bytes'] / 2**30:.1f} GiB  total {need / 2**30:.1f} GiB  compile {compile_s:.0f} s")
+    return {"images": num_images, "batch": batch_size, "compile_s": compile_s, "memory_analysis": memory,
+            "total_bytes": need}
 
 
 def compiled_step(step_fn, state, batch):
@@ -181,15 +197,26 @@ def main(argv=None) -> dict:
     parser.add_argument("--fit-probe", type=int, nargs="*", default=[12, 24])
     parser.add_argument("--loop-steps", type=int, default=0, help="run the trainer's loop this many steps")
     parser.add_argument("--loop-pool", type=int, default=8)
+    parser.add_argument("--plan-only", action="store_true",
+                        help="only XLA's memory plan of each step, compiled from shapes (no device memory used)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
     enable_compilation_cache()
     config = model_config(args.size, scan_layers=args.scan_layers, remat_policy=args.remat_policy,
                           lora_rank=args.lora_rank, attention=None if args.attention == "default" else args.attention)
-    rate = measured_matmul_tflops()
     parallel = DataParallel()
     optimizer = build_optimizer(OptimizerConfig(), total_steps=1000)
+    if args.plan_only:
+        step_fn = make_train_step(make_loss(config), optimizer, parallel)
+        record = environment({"benchmark": "train_plan", "size": args.size, "prompt_length": args.prompt_length,
+                              "scan_layers": args.scan_layers, "remat_policy": args.remat_policy,
+                              "attention": args.attention, **jax_device_info()})
+        batches = [args.batch_size * parallel.num_devices] + args.fit_probe
+        record["plans"] = [memory_plan(config, step_fn, optimizer, n, b, args) for n in args.images for b in batches]
+        write_json(args.out, record)
+        return record
+    rate = measured_matmul_tflops()
     start = time.perf_counter()
     holder = {"state": build_state(config, optimizer, parallel, seed=0)}
     build_s = time.perf_counter() - start
