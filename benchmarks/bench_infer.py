@@ -19,8 +19,8 @@ import time
 import jax
 import numpy as np
 
-from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
-                                random_params, time_calls, write_json)
+from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes,
+                                measured_matmul_tflops, random_params, time_calls, write_json)
 from vla_jax.actions.codec import ActionCodec, fit_pca
 from vla_jax.actions.normalize import NormStats
 from vla_jax.models import flops, inference, vla
@@ -105,10 +105,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--iters", type=int, default=50)
     parser.add_argument("--profile", default=None, help="directory for a jax.profiler trace of 3 calls")
     parser.add_argument("--profile-images", type=int, default=2)
+    parser.add_argument("--compile-cache", default=None, help="directory of JAX's persistent compilation cache")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
-    enable_compilation_cache()
+    if args.compile_cache:
+        enable_compilation_cache(args.compile_cache)
     config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank,
                           attention=None if args.attention == "default" else args.attention)
     rate = measured_matmul_tflops()

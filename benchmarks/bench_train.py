@@ -24,8 +24,8 @@ from flax import traverse_util
 from tqdm import tqdm
 
 from benchmarks.bench_infer import model_config
-from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes, measured_matmul_tflops,
-                                random_params, time_calls, write_json)
+from benchmarks.harness import (enable_compilation_cache, environment, jax_device_info, jax_peak_memory_bytes,
+                                measured_matmul_tflops, random_params, time_calls, write_json)
 from vla_jax.models import flops, vla
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.train.config import OptimizerConfig
@@ -199,10 +199,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--loop-pool", type=int, default=8)
     parser.add_argument("--plan-only", action="store_true",
                         help="only XLA's memory plan of each step, compiled from shapes (no device memory used)")
+    parser.add_argument("--compile-cache", default=None, help="directory of JAX's persistent compilation cache")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
-    enable_compilation_cache()
+    if args.compile_cache:
+        enable_compilation_cache(args.compile_cache)
     config = model_config(args.size, scan_layers=args.scan_layers, remat_policy=args.remat_policy,
                           lora_rank=args.lora_rank, attention=None if args.attention == "default" else args.attention)
     parallel = DataParallel()

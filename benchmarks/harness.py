@@ -66,7 +66,7 @@ def write_json(path: str | os.PathLike | None, record: dict) -> None:
     print(f"wrote {path}")
 
 
-def enable_compilation_cache(directory: str = "/tmp/vla_jax_compile_cache") -> None:
+def enable_compilation_cache(directory: str) -> None:
     """JAX's persistent compilation cache, so a program compiled twice (AOT and through jit, or in two
     benchmark processes of one session) compiles once."""
     import jax

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_infer, bench_peer_torch, bench_train, harness
+from vla_jax.data import transforms
 from vla_jax.models import flops, inference, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
@@ -40,9 +41,9 @@ def test_predict_equals_the_model_on_host_preprocessed_inputs():
     codec = bench_infer.synthetic_codec(config.action_dim)
     observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=0)
     fast = np.asarray(inference.make_predict(config, codec)(inference.inference_params(params, config), observation))
-    images = observation["images"].astype(np.float32) / 255.0
-    batch = {"pixels_siglip": (images - 0.5) / 0.5,
-             "pixels_dino": (images - np.array([0.485, 0.456, 0.406])) / np.array([0.229, 0.224, 0.225]),
+    # The training transforms' host normalisation, for the reference.
+    host = [transforms.SIGLIP_NORMALIZE(observation["images"]), transforms.DINO_NORMALIZE(observation["images"])]
+    batch = {"pixels_siglip": host[0], "pixels_dino": host[1],
              "tokens": observation["tokens"], "token_mask": observation["token_mask"],
              "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
     outputs, _ = jax.jit(lambda p, b: vla.apply(p, b, config, train=False, hand_head=False))(params, batch)

@@ -11,7 +11,7 @@ nvidia-smi --query-gpu=name,memory.total,clocks.sm,clocks.max.sm,power.limit,dri
 python3 -c "import jax, flax, optax, torch, transformers, timm, peft; print(jax.__version__, flax.__version__, optax.__version__, torch.__version__, transformers.__version__, timm.__version__, peft.__version__, jax.devices())" >> $R/gpu.txt 2>&1
 cat $R/gpu.txt
 step peer 85 python3 -m benchmarks.bench_peer_torch --size paper --iters 15 --train-iters 4 --warmup 2 --out $R/peer.json
-step infer_cudnn 115 python3 -m benchmarks.bench_infer --size paper --images 2 1 4 --attention cudnn --iters 20 --warmup 3 --profile /tmp/prof --out $R/infer_cudnn.json
+step infer_cudnn 115 python3 -m benchmarks.bench_infer --compile-cache /tmp/jaxcache --size paper --images 2 1 4 --attention cudnn --iters 20 --warmup 3 --profile /tmp/prof --out $R/infer_cudnn.json
 f=$(find /tmp/prof -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/infer_trace.json.gz
-step train_scan 140 env XLA_PYTHON_CLIENT_MEM_FRACTION=0.94 python3 -m benchmarks.bench_train --size paper --images 2 4 --scan-layers --attention cudnn --iters 4 --warmup 2 --loop-steps 50 --out $R/train_scan.json
+step train_scan 140 env XLA_PYTHON_CLIENT_MEM_FRACTION=0.94 python3 -m benchmarks.bench_train --compile-cache /tmp/jaxcache --size paper --images 2 4 --scan-layers --attention cudnn --iters 4 --warmup 2 --loop-steps 50 --out $R/train_scan.json
 pack

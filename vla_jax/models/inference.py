@@ -22,12 +22,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from vla_jax.actions.codec import ActionCodec
+# The training transforms' per-encoder normalisations, applied here on the device.
+from vla_jax.data.transforms import IMAGENET_MEAN, IMAGENET_STD, SIGLIP_MEAN, SIGLIP_STD
 from vla_jax.models import vla
 from vla_jax.models.lora import merge_lora
 
-# The per-encoder pixel normalisations (the same numbers as the training transforms use).
-SIGLIP_MEAN, SIGLIP_STD = (0.5, 0.5, 0.5), (0.5, 0.5, 0.5)
-IMAGENET_MEAN, IMAGENET_STD = (0.485, 0.456, 0.406), (0.229, 0.224, 0.225)
 
 
 def inference_params(params: dict, config: vla.VLAConfig) -> dict:
