@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from action_fixtures import SETTINGS, STATS, jit_decode, jit_encode, random_raw, raw_vectors, rotation_vectors, unit_quaternions
+from tests.action_fixtures import SETTINGS, STATS, jit_decode, jit_encode, random_raw, raw_vectors, rotation_vectors, unit_quaternions
 from vla_jax.actions.codec import (
     PCA,
     ActionCodec,

@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from action_fixtures import STATS, jit_encode, random_raw
+from tests.action_fixtures import STATS, jit_encode, random_raw
 from vla_jax.actions.codec import ActionCodec
 from vla_jax.metrics import action_metrics, compact_errors, raw_action_errors
 

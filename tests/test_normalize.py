@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from action_fixtures import SETTINGS
+from tests.action_fixtures import SETTINGS
 from vla_jax.actions.normalize import NormStats, normalize, unnormalize
 
 # Column 0: 0..4; column 1: constant 10 (no spread).

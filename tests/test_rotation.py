@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from scipy.spatial.transform import Rotation
 
-from action_fixtures import SETTINGS, rotation_vectors, unit_quaternions
+from tests.action_fixtures import SETTINGS, rotation_vectors, unit_quaternions
 from vla_jax.actions.rotation import (
     quat_angle_between,
     quat_conjugate,
