@@ -19,7 +19,7 @@ from vla_jax.config.overrides import to_dict
 from vla_jax.data.loader import Loader, LoaderConfig, LoaderState
 from vla_jax.data.stats import read_stats
 from vla_jax.experiment.config import RunConfig
-from vla_jax.experiment.datasets import heldout_datasets, training_dataset
+from vla_jax.experiment.datasets import heldout_datasets, task_names, training_dataset
 from vla_jax.experiment.results import BASELINES_FILE, save_baselines, write_evaluation
 from vla_jax.models import vla
 from vla_jax.models.trainable import trainable_mask
@@ -110,8 +110,11 @@ def build_task(config: RunConfig, dataset_dir, evaluator: OfflineEvaluator | Non
 def train_and_evaluate(config: RunConfig, run_dir: str, exp_dir: str, resume: bool = False) -> TrainResult:
     """One run: dataset (generated if missing), training, offline evaluation, baselines.
 
-    Writes `<run_dir>/evaluation/offline.json` (the validation split's metrics) and, if the
-    experiment has none yet, `<exp_dir>/baselines.json`.
+    Writes `<run_dir>/evaluation/offline.json` (the validation split's metrics), with
+    `eval.closed_loop.n_worlds` > 0 `<run_dir>/evaluation/closed_loop.json` (success rates in
+    simulated worlds, vla_jax/eval/results.py), and, if the experiment has none yet,
+    `<exp_dir>/baselines.json` (offline baselines; with closed loop also the scripted
+    teleoperator, hold still and mean action rolled out on the same episodes).
     """
     dataset_dir = training_dataset(config.data)
     stats = read_stats(dataset_dir)
@@ -124,6 +127,30 @@ def train_and_evaluate(config: RunConfig, run_dir: str, exp_dir: str, resume: bo
     for split, metrics in result.eval_metrics.items():
         if split != "val":
             write_evaluation(run_dir, f"offline_{split}", {f"{split}/{k}": v for k, v in metrics.items()})
-    if not os.path.exists(os.path.join(exp_dir, BASELINES_FILE)):
-        save_baselines(exp_dir, evaluator.baselines())
+    closed_loop = closed_loop_config(config)
+    baselines = None if os.path.exists(os.path.join(exp_dir, BASELINES_FILE)) else evaluator.baselines()
+    if closed_loop.n_worlds:
+        # Imported here: the simulator (MuJoCo, whose GL backend must be chosen before its first
+        # import) is only needed when closed-loop evaluation is on.
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        from vla_jax.eval.closed_loop import CLOSED_LOOP_FILE, baseline_metrics, evaluate_checkpoint
+
+        # The final checkpoint, served as the model host serves it.
+        write_evaluation(run_dir, CLOSED_LOOP_FILE, evaluate_checkpoint(run_dir, closed_loop, result.final_step, progress=True))
+        if baselines is not None:
+            floor_and_ceiling = baseline_metrics(stats, closed_loop, config.data.chunk, config.actions.n_components,
+                                                 config.actions.normalization, progress=True)
+            for name, metrics in floor_and_ceiling.items():
+                baselines[name] = {**baselines.get(name, {}), **metrics}
+    if baselines is not None:
+        save_baselines(exp_dir, baselines)
     return result
+
+
+def closed_loop_config(config: RunConfig):
+    """The run's closed-loop evaluation: its own task and collaborators unless named, rendered at
+    the resolution the simulator recorded its data with."""
+    data = config.data
+    return config.eval.closed_loop.resolve(tuple(task_names(data.task)), data.collaborators + data.heldout_collaborators,
+                                           data.sim_image_size)
+
