@@ -18,6 +18,7 @@ Writes JSON (``--out``) and prints a markdown table for docs/PERFORMANCE.md.
 from __future__ import annotations
 
 import argparse
+import collections
 import json
 import multiprocessing
 import os
@@ -25,10 +26,14 @@ import platform
 import re
 import subprocess
 import sys
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from anywhere
 
 from vla_jax.serve.client import PolicyClient
 from vla_jax.serve.policy import warmup_observation
@@ -38,7 +43,8 @@ READY = re.compile(r"serving .* on (ws://\S+)")
 
 
 def start_server(checkpoint: str, timeout_s: float) -> tuple[subprocess.Popen, str]:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    root = str(Path(__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", "PYTHONPATH": os.pathsep.join(filter(None, [root, os.environ.get("PYTHONPATH")]))}
     command = [sys.executable, "-m", "vla_jax.serve", "--checkpoint", checkpoint, "--port", "0"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     deadline = time.monotonic() + timeout_s
@@ -50,6 +56,8 @@ def start_server(checkpoint: str, timeout_s: float) -> tuple[subprocess.Popen, s
         lines.append(line)
         match = READY.search(line)
         if match:
+            # keep draining the server's log, or a full pipe would block its event loop
+            threading.Thread(target=lambda: collections.deque(process.stdout, maxlen=0), daemon=True).start()
             return process, match.group(1)
     process.kill()
     raise RuntimeError("the server did not start:\n" + "".join(lines[-30:]))
