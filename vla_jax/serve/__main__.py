@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a ServerLimits field, e.g. --set max_clients=2")
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    # force: absl (imported by orbax) installs a root handler first, which would swallow INFO lines
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
 
     limits = apply_overrides(ServerLimits(), parse_assignments(args.overrides))
     if not _is_loopback(args.host):
