@@ -18,6 +18,8 @@ import dataclasses
 import json
 import os
 
+os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; must precede importing mujoco
+
 import cv2
 import jax
 import jax.numpy as jnp
