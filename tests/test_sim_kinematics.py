@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from vla_jax.actions.rotation import quat_to_matrix
 from vla_jax.sim import kinematics, scene
 
 
@@ -34,11 +35,11 @@ def test_ready_posture_points_the_hand_down_with_fingers_forward():
 
 
 def test_quaternion_matrix_round_trip_and_known_value():
-    np.testing.assert_allclose(kinematics.quat_to_mat(jnp.array([0.0, 1.0, 0.0, 0.0])), np.diag([1.0, -1.0, -1.0]), atol=1e-6)
+    np.testing.assert_allclose(quat_to_matrix(jnp.array([0.0, 1.0, 0.0, 0.0])), np.diag([1.0, -1.0, -1.0]), atol=1e-6)
     quats = jax.random.normal(jax.random.key(0), (20, 4))
     quats = quats / jnp.linalg.norm(quats, axis=1, keepdims=True)
     quats = quats * jnp.sign(quats[:, :1])
-    back = jax.vmap(kinematics.mat_to_quat)(jax.vmap(kinematics.quat_to_mat)(quats))
+    back = jax.vmap(kinematics.mat_to_quat)(jax.vmap(quat_to_matrix)(quats))
     np.testing.assert_allclose(back, quats, atol=1e-5)
 
 

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vla_jax.actions.rotation import quat_to_matrix
+
 # (a_{i-1}, d_i, alpha_{i-1}) for joints 1..7, then the flange (fixed, q = 0).
 PANDA_DH = np.array(
     [
@@ -70,17 +72,6 @@ def tool_pose(q: jax.Array) -> tuple[jax.Array, jax.Array]:
     return pos + rot @ jnp.asarray(TCP_OFFSET), rot
 
 
-def quat_to_mat(quat: jax.Array) -> jax.Array:
-    """Rotation matrix of a (w, x, y, z) quaternion (normalised first)."""
-    w, x, y, z = quat / jnp.linalg.norm(quat)
-    return jnp.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
 
 def mat_to_quat(rot: jax.Array) -> jax.Array:
     """(w, x, y, z) quaternion with w >= 0 of a rotation matrix (Shepperd's branch-free form)."""
@@ -123,7 +114,7 @@ def solve_ik(
     Damped least squares from ``q_start`` with a null-space pull toward the ready posture, clamped
     to the joint limits after every iteration. Fixed iteration count, so it jits and vmaps.
     """
-    target_rot = quat_to_mat(target_quat)
+    target_rot = quat_to_matrix(target_quat)
     lower, upper = jnp.asarray(PANDA_LOWER), jnp.asarray(PANDA_UPPER)
 
     def iteration(_, q):

@@ -21,7 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from vla_jax.sim import collaborator, hand, kinematics, scene
-from vla_jax.sim.env import DOWN, Env, quat_mul, yaw_quat
+from vla_jax.actions.rotation import quat_mul
+from vla_jax.sim.env import DOWN, Env, yaw_quat
 
 LIFT_Z = 0.26  # tool height after lifting
 READY_TCP = np.asarray(kinematics.tool_pose(jnp.asarray(kinematics.PANDA_READY))[0])
