@@ -119,12 +119,13 @@ def main(argv=None) -> dict:
     rate = measured_matmul_tflops()
     print(f"bf16 matmul rate {rate:.0f} TFLOP/s")
     params, build_s = build_params(config, seed=0)
-    print(f"parameters built in {build_s:.1f} s")
+    print(f"parameters built in {build_s:.1f} s: {len(jax.tree.leaves(params))} buffers")
     predict = inference.make_predict(config, synthetic_codec(config.action_dim))
     record = environment({"benchmark": "infer", "size": args.size, "prompt_length": args.prompt_length,
                           "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
                           "matmul_tflops": rate, "param_build_s": build_s,
-                          "params": int(sum(x.size for x in jax.tree.leaves(params)))})
+                          "params": int(sum(x.size for x in jax.tree.leaves(params))),
+                          "argument_buffers": len(jax.tree.leaves(params))})
     record["results"] = []
     for n in args.images:
         try:

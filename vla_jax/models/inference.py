@@ -9,8 +9,13 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
   per-call casts of a 7B tree, half the bytes of float32 weights read per call;
 - images travel to the device as uint8 (a quarter of the bytes of float32, and one copy instead
   of one per encoder) and are normalised on the device, fused into the patch embeddings;
-- the hand head (a training-time auxiliary) is not run, and the action codec's decode runs inside
-  the same program, so one call returns the raw 23-D chunk with no further device round trip.
+- the hand head (a training-time auxiliary) is neither run nor passed, and the action codec's
+  decode runs inside the same program, so one call returns the raw 23-D chunk with no further
+  device round trip;
+- the tree's 0-/1-D leaves travel as one buffer per dtype (`vla_jax.models.packing`): the host
+  hands the call ~550 buffers instead of 1,220;
+- on GPUs XLA's dot merger is off for this program (`GPU_COMPILER_OPTIONS`): with weights as
+  arguments it joins projections that share an input by concatenating their kernels on every call.
 """
 
 from __future__ import annotations
@@ -26,14 +31,19 @@ from vla_jax.actions.codec import ActionCodec
 from vla_jax.data.transforms import IMAGENET_MEAN, IMAGENET_STD, SIGLIP_MEAN, SIGLIP_STD
 from vla_jax.models import vla
 from vla_jax.models.lora import merge_lora
+from vla_jax.models.packing import PackedTree, pack
+
+# Threshold 0 MB: merge no dots. At the `paper` size on an H100 the merger's per-layer kernel
+# concatenation cost 1.41 ms of a 27.4 ms call (docs/PERFORMANCE.md).
+GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0}
 
 
-
-def inference_params(params: dict, config: vla.VLAConfig) -> dict:
-    """Merged LoRA, every floating leaf in the config's activation dtype: the tree `predict` runs on."""
+def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
+    """The tree `predict` runs on: LoRA merged, no hand head, every floating leaf in the config's
+    activation dtype, vectors packed."""
     dtype = jnp.dtype(config.dtype)
-    merged = merge_lora(params, config.lora)
-    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
+    merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
+    return pack(jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged))
 
 
 def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
@@ -42,7 +52,7 @@ def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
     return images.astype(jnp.float32) * (1.0 / (255.0 * std)) - mean / std
 
 
-def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[dict, Mapping[str, jax.Array]], jax.Array]:
+def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[PackedTree, Mapping[str, jax.Array]], jax.Array]:
     """jit(predict)(params, observation) -> float32 [B, K, 23] raw actions.
 
     observation: "images" uint8 [B, N, R, R, 3] (already at the model's resolution R, cameras in
@@ -64,8 +74,8 @@ def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[dict, M
             "proprio": observation["proprio"],
             "proprio_pad": jnp.zeros(observation["proprio"].shape[:2], bool),
         }
-        outputs, _ = vla.apply(params, batch, config, train=False, hand_head=False)
+        outputs, _ = vla.apply(params.unpack(), batch, config, train=False, hand_head=False)
         state = observation["proprio"][:, -1].astype(jnp.float32)
         return codec.decode(outputs["actions"], state)
 
-    return jax.jit(predict)
+    return jax.jit(predict, compiler_options=GPU_COMPILER_OPTIONS if jax.default_backend() == "gpu" else None)
