@@ -242,10 +242,15 @@ def main(argv=None) -> dict:
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--iters", type=int, default=30)
     parser.add_argument("--train-iters", type=int, default=10)
+    parser.add_argument("--memory-gib", type=float, default=None,
+                        help="cap PyTorch's device memory (an 80 GB card's budget measured on a larger card)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if args.memory_gib and device.type == "cuda":
+        total = torch.cuda.get_device_properties(device).total_memory
+        torch.cuda.set_per_process_memory_fraction(min(1.0, args.memory_gib * 2 ** 30 / total))
     dtype = torch.bfloat16
     config = get_config(args.size) if args.lora_rank is None else get_config(args.size, lora=LoRAConfig(rank=args.lora_rank))
     torch.manual_seed(0)
@@ -256,6 +261,7 @@ def main(argv=None) -> dict:
         torch.set_default_dtype(previous)
     record = environment({"benchmark": "peer_torch", "size": args.size, "prompt_length": args.prompt_length,
                           "device": torch.cuda.get_device_name() if device.type == "cuda" else "cpu",
+                          "memory_cap_gib": args.memory_gib,
                           "params": sum(p.numel() for p in model.parameters())})
     record["inference"] = bench_inference(model, config, args, device, dtype) if args.images else []
     record["training"] = bench_training(model, config, args, device, dtype) if args.train_images else []
