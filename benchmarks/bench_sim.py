@@ -9,17 +9,19 @@ docs/PERFORMANCE.md).
 - C MuJoCo: ``mujoco.rollout`` of the same model over the same batch on a thread pool.
 - Rendering: ``mujoco.Renderer`` at --image-size, the four cameras, shadows/reflections off.
 The XLA CPU flags of ENVIRONMENT.md are set here before JAX loads (they make MJX 5-40x faster
-on the CPU and avoid a batched-Cholesky deadlock at >= 512 worlds); on a GPU they are inert.
+on the CPU and avoid a batched-Cholesky deadlock at >= 512 worlds), for the pinned jaxlib 0.10
+only: jaxlib 0.11 (the GPU image's) no longer knows them and would abort.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ["XLA_FLAGS"] = (
-    os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false --xla_cpu_enable_concurrency_optimized_scheduler=false"
-).strip()
+if importlib.metadata.version("jaxlib").startswith("0.10."):
+    os.environ["XLA_FLAGS"] = (
+        os.environ.get("XLA_FLAGS", "") + " --xla_cpu_use_fusion_emitters=false --xla_cpu_enable_concurrency_optimized_scheduler=false"
+    ).strip()
 
 import argparse
 import json
@@ -92,12 +94,16 @@ def main():
     parser.add_argument("--calls", type=int, default=5)
     parser.add_argument("--image-size", type=int, default=128)
     parser.add_argument("--skip-mjx", action="store_true")
+    parser.add_argument("--skip-render", action="store_true", help="physics only (a machine without EGL)")
     parser.add_argument("--out", type=pathlib.Path, default=pathlib.Path("runs/bench_sim.json"))
     args = parser.parse_args()
+    if not args.skip_render:  # mujoco reads it when first imported (lazily, below); EGL is offscreen
+        os.environ.setdefault("MUJOCO_GL", "egl")
     results = {"machine": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
                "jax_backend": jax.default_backend(), "load_avg": os.getloadavg()[0]}
-    results["render"] = bench_render(args.image_size, 50)
-    print("render", results["render"], flush=True)
+    if not args.skip_render:
+        results["render"] = bench_render(args.image_size, 50)
+        print("render", results["render"], flush=True)
     for worlds in args.worlds:
         results[f"c_mujoco/{worlds}"] = bench_c(worlds, args.calls)
         print("c_mujoco", worlds, results[f"c_mujoco/{worlds}"], flush=True)

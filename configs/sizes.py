@@ -73,4 +73,13 @@ SIZES.register("paper", SizePreset("paper", "the paper's recipe at 7B (GPU)", "p
     "train.frozen_dtype": "bfloat16",
     "model.lora.rank": 32,
     "model.head_hidden": 1024,
+    # Measured at batch 6 on one H100/H200 (docs/PERFORMANCE.md, "GPU"): scanned LLM layers with
+    # full rematerialisation fit 4 images in an 80 GB card (47.7 GiB); cuDNN's flash attention in
+    # the LLM; XLA's in the ViTs, whose 261-token sequences cuDNN's flash backward rejects.
+    # Inference unrolls the layers again (vla_jax.models.inference).
+    "model.llm.scan_layers": True,
+    "model.llm.remat_policy": "nothing_saveable",
+    "model.llm.attention": "cudnn",
+    "model.siglip.attention": "xla",
+    "model.dino.attention": "xla",
 }))

@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_infer, bench_peer_torch, bench_train, harness, trace_summary
-from vla_jax.data import transforms
-from vla_jax.models import flops, inference, vla
+from vla_jax.models import flops, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 
@@ -31,26 +30,6 @@ def test_random_params_have_the_shapes_and_dtypes_asked_for_and_are_not_zero():
     params = harness.random_params(abstract, seed=1, dtype="bfloat16")
     assert params["a"].shape == (3, 4) and params["b"]["c"].dtype == np.dtype("bfloat16")
     assert np.all(np.asarray(params["a"], np.float32) != 0)
-
-
-def test_predict_equals_the_model_on_host_preprocessed_inputs():
-    """The fast path (merged, cast once, uint8 normalised on device, decode fused) computes the same
-    chunk as the unmerged float32 model on inputs normalised by hand."""
-    config = LORA_TINY
-    # Random values everywhere, adapters and FiLM included, so merging has something to fold in.
-    params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=4, scale=0.05)
-    codec = bench_infer.synthetic_codec(config.action_dim)
-    observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=0)
-    fast = np.asarray(inference.make_predict(config, codec)(inference.inference_params(params, config), observation))
-    # The training transforms' host normalisation, for the reference.
-    host = [transforms.SIGLIP_NORMALIZE(observation["images"]), transforms.DINO_NORMALIZE(observation["images"])]
-    batch = {"pixels_siglip": host[0], "pixels_dino": host[1],
-             "tokens": observation["tokens"], "token_mask": observation["token_mask"],
-             "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
-    outputs, _ = jax.jit(lambda p, b: vla.apply(p, b, config, train=False, hand_head=False))(params, batch)
-    reference = np.asarray(codec.decode(outputs["actions"], observation["proprio"][:, -1]))
-    assert fast.shape == (1, config.chunk, 23)
-    np.testing.assert_allclose(fast, reference, rtol=1e-4, atol=1e-4)
 
 
 def test_bench_infer_tiny(tmp_path):

@@ -68,6 +68,9 @@ def test_arms_change_what_they_say():
     paper = plan(EXPERIMENTS.get("paper"), ARMS, SIZES, Launch())[0][1]
     assert (paper.train.batch_size, paper.train.epochs, paper.model.lora.rank, paper.model.chunk,
             paper.model.proprio_history, paper.model.head_hidden, paper.train.optimizer.lr) == (24, 20, 32, 16, 2, 1024, 3e-4)
+    # The measured GPU choices: scanned + rematerialised LLM, cuDNN attention there, XLA's in the ViTs.
+    assert (paper.model.llm.scan_layers, paper.model.llm.remat_policy, paper.model.llm.attention,
+            paper.model.siglip.attention, paper.model.dino.attention) == (True, "nothing_saveable", "cudnn", "xla", "xla")
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS.names())

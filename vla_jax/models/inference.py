@@ -5,6 +5,9 @@ A action dim.
 
 What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/PERFORMANCE.md):
 - LoRA is merged into the kernels once (`inference_params`), so a call runs the base matmuls only;
+- the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
+  stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
+  against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
 - every parameter is cast once to the activation dtype (bfloat16 at the `paper` size): no
   per-call casts of a 7B tree, half the bytes of float32 weights read per call;
 - images travel to the device as uint8 (a quarter of the bytes of float32, and one copy instead
@@ -20,6 +23,7 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Callable, Mapping
 
 import jax
@@ -30,6 +34,7 @@ from vla_jax.actions.codec import ActionCodec
 # The training transforms' per-encoder normalisations, applied here on the device.
 from vla_jax.data.transforms import IMAGENET_MEAN, IMAGENET_STD, SIGLIP_MEAN, SIGLIP_STD
 from vla_jax.models import vla
+from vla_jax.models.llama import to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
 
@@ -38,11 +43,17 @@ from vla_jax.models.packing import PackedTree, pack
 GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0}
 
 
+def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
+    """The model config `predict` runs: unrolled LLM layers, no rematerialisation (a training choice)."""
+    return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=False, remat_policy=None))
+
+
 def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
-    """The tree `predict` runs on: LoRA merged, no hand head, every floating leaf in the config's
-    activation dtype, vectors packed."""
+    """The tree `predict` runs on: LoRA merged, no hand head, unrolled LLM layers, every floating
+    leaf in the config's activation dtype, vectors packed. `params` in `config`'s layout."""
     dtype = jnp.dtype(config.dtype)
     merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
+    merged["llm"] = to_layer_layout(merged["llm"], scan_layers=False)
     return pack(jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged))
 
 
@@ -61,6 +72,7 @@ def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[PackedT
     """
     if codec.dim != config.action_dim:
         raise ValueError(f"make_predict: the codec decodes {codec.dim}-D actions, the model predicts {config.action_dim}")
+    config = inference_config(config)
 
     def predict(params, observation):
         images = observation["images"]
