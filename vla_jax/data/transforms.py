@@ -67,10 +67,14 @@ class ObservationTransform:
     max_prompt_len: int
     tokenizer: Tokenizer
 
+    def resized(self, images) -> np.ndarray:
+        """N uint8 images [H, W, 3] -> uint8 [N, R, R, 3] (what the fast inference path normalises on the device)."""
+        resize = ResizeImage(self.image_size)
+        return np.stack([resize(image) for image in images])
+
     def images(self, images, out: dict[str, np.ndarray] | None = None) -> dict[str, np.ndarray]:
         """N uint8 images -> {"pixels_siglip", "pixels_dino"}: float32 [N, R, R, 3] (into `out` if given)."""
-        resize = ResizeImage(self.image_size)
-        resized = np.stack([resize(image) for image in images])  # uint8 [N, R, R, 3]
+        resized = self.resized(images)
         out = out or {}
         return {"pixels_siglip": SIGLIP_NORMALIZE(resized, out.get("pixels_siglip")),
                 "pixels_dino": DINO_NORMALIZE(resized, out.get("pixels_dino"))}

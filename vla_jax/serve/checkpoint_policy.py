@@ -1,13 +1,15 @@
-"""A trained VLA checkpoint as a StagedPolicy: the training transforms, the merged model, the codec.
+"""A trained VLA checkpoint as a StagedPolicy: the training transforms and the fast inference path.
 
-The three stages are exactly what training did, in order (docs/ARCHITECTURE.md, Policy):
-  preprocess  the shared ``vla_jax.data.transforms.ObservationTransform`` (resize, normalise per
-              encoder, tokenise to the training prompt length), padded along W to a power of two
-              so a handful of compiled shapes serve any number of worlds;
-  model       ``vla.apply`` with LoRA merged into the kernels once at load time (the base
-              model's cost; ``merge_lora`` is exact up to rounding), hand head off;
-  decode      the checkpoint's ``ActionCodec`` (dataset statistics, PCA) from normalised model
-              actions to raw 23-D actions, relative to the current state ``proprio[:, -1]``.
+The three stages do what training did, in order (docs/ARCHITECTURE.md, Policy):
+  preprocess  the shared ``vla_jax.data.transforms.ObservationTransform``'s resize (uint8, the
+              model's resolution) and tokenisation (the training prompt length), padded along W
+              to a power of two so a handful of compiled shapes serve any number of worlds;
+  model       ``vla_jax.models.inference.make_predict``: one compiled program from uint8 images to
+              raw 23-D chunks - the per-encoder normalisation on the device, LoRA merged once at
+              load time (exact up to rounding), no hand head, unrolled LLM layers, and the
+              checkpoint's ``ActionCodec`` (dataset statistics, PCA) decoding relative to the
+              current state ``proprio[:, -1]`` inside the same program;
+  decode      drops the padding worlds and returns host float32.
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ from __future__ import annotations
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from vla_jax.actions.codec import ActionCodec
@@ -25,15 +26,12 @@ from vla_jax.data.tokenizer import load_tokenizer
 from vla_jax.data.transforms import ObservationTransform
 from vla_jax.experiment.config import RunConfig
 from vla_jax.models import vla
-from vla_jax.models.lora import merge_lora
+from vla_jax.models.inference import inference_params, make_predict
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.serve import protocol
 from vla_jax.train.checkpoint import Checkpointer
 from vla_jax.train.optimizer import build_optimizer
 from vla_jax.train.state import TrainState, create_train_state
-
-MODEL_KEYS = ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio")
-
 
 META_KEYS = ("config", "model", "stats")
 
@@ -77,15 +75,10 @@ class CheckpointPolicy:
             raise ValueError(f"CheckpointPolicy: codec dimension {codec.dim} != model action_dim {model_config.action_dim}")
         if transform.image_size != model_config.image_size:
             raise ValueError(f"CheckpointPolicy: transform image size {transform.image_size} != model {model_config.image_size}")
-        merged = jax.device_put(merge_lora(params, model_config.lora))
-        self.params = merged
+        self.params = jax.device_put(inference_params(params, model_config))
         self.transform = transform
         self.cameras = tuple(cameras)
-        self._forward = jax.jit(
-            lambda p, batch: vla.apply(p, batch, model_config, train=False, hand_head=False)[0]["actions"]
-        )
-        self._decode = jax.jit(lambda c, actions, state: c.decode(actions, state))
-        self._codec = codec
+        self._predict = make_predict(model_config, codec)
         self.spec = protocol.PolicySpec(
             cameras=self.cameras,
             image_size=model_config.image_size,
@@ -94,7 +87,7 @@ class CheckpointPolicy:
             action_dim=23,
             prompts=tuple(prompts),
             model_size=model_size,
-            n_params=int(sum(x.size for x in jax.tree.leaves(merged))),
+            n_params=int(sum(x.size for x in jax.tree.leaves(self.params))),
         )
 
     @classmethod
@@ -137,18 +130,19 @@ class CheckpointPolicy:
                     f"'prompt' {prompt!r} has {n_tokens} tokens; the model takes at most {self.transform.max_prompt_len}",
                 )
         n_worlds = len(prompts)
-        images = [[observations["images"][c][w] for c in self.cameras] for w in range(n_worlds)]
-        batch = self.transform.batch(images, prompts, observations["proprio"])
+        images = np.stack([self.transform.resized([observations["images"][c][w] for c in self.cameras])
+                           for w in range(n_worlds)])
+        tokens = [self.transform.prompt(prompt) for prompt in prompts]
+        batch = {"images": images, "tokens": np.stack([t["tokens"] for t in tokens]),
+                 "token_mask": np.stack([t["token_mask"] for t in tokens]),
+                 "proprio": np.asarray(observations["proprio"], np.float32)}
         size = _padded_size(n_worlds)
-        return {k: _pad_worlds(batch[k], size) for k in MODEL_KEYS}
+        return {k: _pad_worlds(v, size) for k, v in batch.items()}
 
     def model(self, inputs: dict) -> jax.Array:
-        """Normalised actions [W_padded, K, A], computed (blocks until the device is done)."""
-        return self._forward(self.params, inputs).block_until_ready()
+        """Raw actions [W_padded, K, 23], decoded on the device (blocks until the device is done)."""
+        return self._predict(self.params, inputs).block_until_ready()
 
     def decode(self, outputs: jax.Array, observations: dict) -> np.ndarray:
-        """Raw actions float32 [W, K, 23] relative to each world's current state."""
-        state = observations["proprio"][:, -1]
-        n_worlds = state.shape[0]
-        raw = self._decode(self._codec, outputs, jnp.asarray(_pad_worlds(state, outputs.shape[0])))
-        return np.asarray(raw, np.float32)[:n_worlds]
+        """Raw actions float32 [W, K, 23] relative to each world's current state (padding dropped)."""
+        return np.asarray(outputs, np.float32)[: len(observations["prompt"])]
