@@ -1,9 +1,10 @@
 """The simulator dataset a run needs, generated on first use and cached under `data/`.
 
-A dataset's folder name is its identity (task, collaborators, episodes, seed), so every
-experiment that asks for the same data reuses it and a different request never overwrites it:
+A dataset's folder name is its identity (recording version, task, collaborators, episodes, seed,
+image size), so every experiment that asks for the same data reuses it and a different request
+never overwrites it:
 
-    data/sim-<task>-<collaborators>-<episodes>ep-s<seed>-<image size>px/
+    data/sim-v<version>-<task>-<collaborators>-<episodes>ep-s<seed>-<image size>px/
         raw/<task>/<collaborator>/*.h5  raw HDF5 recordings (vla_jax.sim.generate)
         dataset/                   post-processed trajectories, tfds/, stats.json (vla_jax.data)
 
@@ -24,6 +25,12 @@ from vla_jax.data.stats import STATS_FILE
 from vla_jax.experiment.config import DataConfig
 
 
+# What the simulator and its scripted teleoperator record. Bumped whenever they change the
+# recordings, so a cache made by older code is not reused. 2: the wrist's yaw turn is a
+# first-order approach (vla_jax.sim.teleop.yaw_weight) instead of a smoothstep over the reach.
+RECORDING_VERSION = 2
+
+
 def task_names(task: str) -> list[str]:
     """`data.task` is one simulator task or several joined by "+" ("pick+pass": episodes of each,
     every one with its own prompt, as the paper trained the model it drove with the planner)."""
@@ -31,7 +38,7 @@ def task_names(task: str) -> list[str]:
 
 
 def dataset_name(task: str, collaborators: tuple[str, ...], episodes: int, seed: int, image_size: int) -> str:
-    return f"sim-{task}-{''.join(collaborators)}-{episodes}ep-s{seed}-{image_size}px"
+    return f"sim-v{RECORDING_VERSION}-{task}-{''.join(collaborators)}-{episodes}ep-s{seed}-{image_size}px"
 
 
 def ensure_dataset(

@@ -25,6 +25,13 @@ from vla_jax.sim import collaborator, hand, kinematics, scene
 from vla_jax.sim.env import DOWN, Env, yaw_quat
 
 LIFT_Z = 0.26  # tool height after lifting
+# The wrist turns to the cube's yaw as a first-order approach that starts with the reach,
+# yaw(t) = grasp_yaw * (1 - exp(-(t - t0) / tau)). Its rate is the turn still to go over tau, so a
+# policy can read the rest of the turn off its last two proprio frames (the remainder of a
+# smoothstep turn also depends on the turn's unobservable phase). One tau for every episode keeps
+# that ratio fixed; 0.5 s leaves exp(-3.5) = 3 % of the turn (under 1 deg) at the earliest grasp,
+# 2.1 s / 1.2 after the start.
+YAW_TIME_CONSTANT_S = 0.5
 READY_TCP = np.asarray(kinematics.tool_pose(jnp.asarray(kinematics.PANDA_READY))[0])
 # Nominal synergy weights (grasp, opposition, spread) per phase.
 _OPEN_W = np.array([0.0, 0.0, 0.0])
@@ -36,6 +43,11 @@ _RELEASE_W = np.array([-0.1, 0.1, 0.0])
 def _smooth(s):
     s = jnp.clip(s, 0.0, 1.0)
     return s * s * (3 - 2 * s)
+
+
+def yaw_weight(elapsed):
+    """The fraction of the wrist's yaw turn done ``elapsed`` seconds after it starts (0 before)."""
+    return 1.0 - jnp.exp(-jnp.maximum(elapsed, 0.0) / YAW_TIME_CONSTANT_S)
 
 
 def _segment(a, b, s, arc):
@@ -79,7 +91,7 @@ def _pick_plan(params, time, t0):
     pos = _segment(params["start_tcp"], above, s_reach, params["arc"])
     pos = jnp.where(time > t1, _segment(above, grasp, (time - t1) / t_down, 0.0), pos)
     pos = jnp.where(time > t3, _segment(grasp, lifted, (time - t3) / t_lift, 0.0), pos)
-    yaw_w = _smooth(s_reach)
+    yaw_w = yaw_weight(time - t0)
     w_close = _smooth((time - t2) / t_close)
     weights = _OPEN_W + _smooth(s_reach) * (_PRESHAPE_W - _OPEN_W)
     weights = weights + w_close * (_GRASP_W - weights)
