@@ -2,10 +2,14 @@
 
 tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
 `experiments/run.py --exp ablation_film` (data generation, two arms, evaluation) on two cores:
-800 steps of batch 16 (~6 epochs of the 40-episode dataset) take the position, hand-joint and
-compact-space errors to about half the trivial baselines' or less; the end-effector rotation
-(a yaw turn to the cube's orientation, which 32-px images do not resolve) stays at 107-127 % of the
-zero-delta baseline at this budget (docs/STATUS.md lists what was tried). paper: the paper's hyperparameters at the 7B size, for a multi-GPU machine.
+800 steps of batch 16 (~3 epochs of the 80-episode dataset; 80 rather than 40 episodes took the
+`full` arm's rotation error from 112 % to 98 % of the zero-delta baseline and every other error
+down by 1-2 points, for ~2 more minutes of simulation) take the position, hand-joint and
+compact-space errors to about half the trivial baselines' or less. The end-effector rotation (the
+wrist's yaw turn to the cube, which 32-px images do not resolve) stays near the zero-delta
+baseline at this budget: its rest is a linear function of the proprio history, but the model does
+not pick it up within 800 steps (docs/STATUS.md lists what was tried). paper: the paper's
+hyperparameters at the 7B size, for a multi-GPU machine.
 """
 
 from vla_jax.config.registry import Registry
@@ -32,7 +36,7 @@ SIZES.register("tiny", SizePreset("tiny", "tests: tiny model, a handful of steps
 }))
 
 SIZES.register("small", SizePreset("small", "default CPU experiments: from scratch, ~minutes per arm", "small", {
-    "data.episodes": 40,
+    "data.episodes": 80,
     "data.sim_image_size": 64,
     "data.heldout_episodes": 10,
     "data.chunk": 16,

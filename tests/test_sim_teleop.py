@@ -1,6 +1,6 @@
 """The scripted teleoperator's wrist yaw: a first-order approach to the cube's yaw, so the rest of
-the turn follows from the last two frames; the commanded quaternion follows that profile and the
-turn is all but done at the earliest grasp."""
+the turn follows from the last two frames; the commanded quaternion follows that profile, stops
+turning when the fingers start to close, and the turn is all but done at the earliest grasp."""
 
 import jax
 import jax.numpy as jnp
@@ -34,7 +34,7 @@ def test_the_rest_of_the_turn_is_linear_in_the_last_step():
         np.testing.assert_allclose(future, predicted, rtol=1e-4, atol=1e-7)
 
 
-def test_commanded_wrist_follows_the_profile_and_is_aligned_at_the_earliest_grasp():
+def test_commanded_wrist_follows_the_profile_stops_at_the_grasp_and_is_aligned_by_then():
     env = make_env("pick", "A", "mujoco")
     keys = jax.random.split(jax.random.key(3), 1)
     state = env.reset(keys)
@@ -42,9 +42,10 @@ def test_commanded_wrist_follows_the_profile_and_is_aligned_at_the_earliest_gras
     obs, info = jax.tree.map(lambda x: x[0], (state.obs, state.info))
     t_start = params["gesture_seen"] + params["reaction"]
     yaw = params["grasp_yaw"]
-    for elapsed in (-0.3, 0.0, 0.2, 0.6, 1.5):
+    close = (1.3 + 0.8) / params["speed"]  # reach + descent: the fingers start to close
+    for elapsed in (-0.3, 0.0, 0.2, 0.6, 1.5, close + 0.3, close + 2.0):
         action = teleop.act(env, params, {**obs, "time": t_start + elapsed}, info)
-        expected = quat_mul(yaw_quat(yaw * teleop.yaw_weight(elapsed)), jnp.asarray(DOWN))
+        expected = quat_mul(yaw_quat(yaw * teleop.yaw_weight(jnp.minimum(elapsed, close))), jnp.asarray(DOWN))
         assert float(quat_angle_between(action[3:7], expected)) < 1e-5, elapsed
     # The earliest grasp closes (1.3 + 0.8) / 1.2 s after the start (speed <= 1.2): the wrist is
     # within exp(-3.5) of the turn (under 1 deg for the cubes' |yaw| <= 0.5 rad) by then.

@@ -27,7 +27,8 @@ from vla_jax.experiment.config import DataConfig
 
 # What the simulator and its scripted teleoperator record. Bumped whenever they change the
 # recordings, so a cache made by older code is not reused. 2: the wrist's yaw turn is a
-# first-order approach (vla_jax.sim.teleop.yaw_weight) instead of a smoothstep over the reach.
+# first-order approach (vla_jax.sim.teleop.yaw_weight), held from the grasp on, instead of a
+# smoothstep over the reach.
 RECORDING_VERSION = 2
 
 

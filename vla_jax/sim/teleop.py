@@ -30,7 +30,7 @@ LIFT_Z = 0.26  # tool height after lifting
 # policy can read the rest of the turn off its last two proprio frames (the remainder of a
 # smoothstep turn also depends on the turn's unobservable phase). One tau for every episode keeps
 # that ratio fixed; 0.5 s leaves exp(-3.5) = 3 % of the turn (under 1 deg) at the earliest grasp,
-# 2.1 s / 1.2 after the start.
+# 2.1 s / 1.2 after the start, where the wrist stops turning (`_pick_plan`).
 YAW_TIME_CONSTANT_S = 0.5
 READY_TCP = np.asarray(kinematics.tool_pose(jnp.asarray(kinematics.PANDA_READY))[0])
 # Nominal synergy weights (grasp, opposition, spread) per phase.
@@ -91,7 +91,9 @@ def _pick_plan(params, time, t0):
     pos = _segment(params["start_tcp"], above, s_reach, params["arc"])
     pos = jnp.where(time > t1, _segment(above, grasp, (time - t1) / t_down, 0.0), pos)
     pos = jnp.where(time > t3, _segment(grasp, lifted, (time - t3) / t_lift, 0.0), pos)
-    yaw_w = yaw_weight(time - t0)
+    # The wrist stops turning once the fingers start to close: a cube held while the wrist still
+    # turns twists in the hand (pick_then_pass B, 20 seeds: 2 dropped without this stop, 1 with it).
+    yaw_w = yaw_weight(jnp.minimum(time, t2) - t0)
     w_close = _smooth((time - t2) / t_close)
     weights = _OPEN_W + _smooth(s_reach) * (_PRESHAPE_W - _OPEN_W)
     weights = weights + w_close * (_GRASP_W - weights)
