@@ -251,9 +251,13 @@ def test_serving_transform_reproduces_the_training_sample(dataset):
     ep, t = loader.episodes[2], 5
     s = loader.sample(2, t)
     images = [decode_jpeg(ep.images[c][t]) for c in SMALL.cameras]
-    served = loader.transform.batch([images], [ep.prompt], s["proprio"][None])
-    for key in ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio", "state"):
+    served = loader.transform.model_inputs([images], [ep.prompt], s["proprio"][None])
+    for key in ("tokens", "token_mask", "proprio"):
         np.testing.assert_array_equal(served[key][0], s[key])
+    np.testing.assert_array_equal(served["proprio"][0, -1], s["state"])
+    # The served path normalises the same resized uint8 pixels on the device, per encoder.
+    np.testing.assert_array_equal(SIGLIP_NORMALIZE(served["images"][0]), s["pixels_siglip"])
+    np.testing.assert_array_equal(DINO_NORMALIZE(served["images"][0]), s["pixels_dino"])
 
 
 def test_build_fails_cleanly_on_a_corrupt_trajectory(dataset, tmp_path, capsys):

@@ -83,11 +83,15 @@ def observation(n_worlds, seed, side=24):
 def test_policy_equals_the_training_pipeline_with_unmerged_lora(setup):
     policy, model, params, codec, transform = setup
     obs = observation(3, seed=0)
-    images = [[obs["images"][c][w] for c in CAMERAS] for w in range(3)]
-    batch = transform.batch(images, obs["prompt"], obs["proprio"])
+    # The training pipeline: the loader's host normalisation per encoder, the unmerged model, the codec.
+    pixels = [transform.images([obs["images"][c][w] for c in CAMERAS]) for w in range(3)]
+    tokens = [transform.prompt(prompt) for prompt in obs["prompt"]]
+    batch = {key: np.stack([p[key] for p in pixels]) for key in ("pixels_siglip", "pixels_dino")}
+    batch |= {key: np.stack([t[key] for t in tokens]) for key in ("tokens", "token_mask")}
+    batch["proprio"] = obs["proprio"]
     forward = jax.jit(lambda p, b: vla.apply(p, b, model, train=False, hand_head=False)[0]["actions"])
-    normalised = forward(params, {k: batch[k] for k in ("pixels_siglip", "pixels_dino", "tokens", "token_mask", "proprio")})
-    reference = np.asarray(jax.jit(lambda c, a, s: c.decode(a, s))(codec, normalised, batch["state"]))
+    normalised = forward(params, batch)
+    reference = np.asarray(jax.jit(lambda c, a, s: c.decode(a, s))(codec, normalised, obs["proprio"][:, -1]))
     actions = run_policy(policy, obs)
     assert actions.shape == (3, model.chunk, 23) and actions.dtype == np.float32
     np.testing.assert_allclose(actions, reference, rtol=1e-4, atol=1e-5)

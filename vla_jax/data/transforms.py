@@ -57,10 +57,12 @@ DINO_NORMALIZE = NormalizeImage(IMAGENET_MEAN, IMAGENET_STD)
 
 @dataclasses.dataclass(frozen=True)
 class ObservationTransform:
-    """One observation -> model inputs (the keys of the training batch, without a batch axis).
+    """Camera images and prompts -> model inputs: the training batch's pixels and tokens (`images`,
+    `prompt`, which the loader writes into its batches) or the served model's inputs
+    (`model_inputs`, the same resize and tokens, pixels left uint8).
 
     images: N uint8 [H, W, 3] in the order of the model's cameras; proprio: raw states [H, 23],
-    oldest first (not normalised: the codec does that inside the jitted step).
+    oldest first (not normalised: the model and the codec do that inside the compiled program).
     """
 
     image_size: int
@@ -83,13 +85,15 @@ class ObservationTransform:
         tokens, mask = tokenize(self.tokenizer, prompt, self.max_prompt_len)  # int32 [L], bool [L]
         return {"tokens": tokens, "token_mask": mask}
 
-    def __call__(self, images, prompt: str, proprio: np.ndarray) -> dict[str, np.ndarray]:
+    def model_inputs(self, images, prompts, proprio) -> dict[str, np.ndarray]:
+        """W observations -> the fast inference path's inputs (`vla_jax.models.inference.make_predict`):
+        "images" uint8 [W, N, R, R, 3] (normalised per encoder on the device), "tokens" int32 and
+        "token_mask" bool [W, L], "proprio" float32 [W, H, 23]. images: W lists of N uint8 images,
+        prompts: W strings, proprio: raw states [W, H, 23]."""
         proprio = np.asarray(proprio, np.float32)
-        if proprio.ndim != 2 or proprio.shape[1] != 23:
-            raise ValueError(f"proprio: expected raw states [H, 23], got shape {proprio.shape}")
-        return {**self.images(images), **self.prompt(prompt), "proprio": proprio, "state": proprio[-1]}
-
-    def batch(self, images, prompts, proprio) -> dict[str, np.ndarray]:
-        """W observations -> batched model inputs [W, ...]: images W x N uint8 images, W prompts, proprio [W, H, 23]."""
-        samples = [self(i, p, h) for i, p, h in zip(images, prompts, proprio, strict=True)]
-        return {k: np.stack([s[k] for s in samples]) for k in samples[0]}
+        if proprio.ndim != 3 or proprio.shape[-1] != 23:
+            raise ValueError(f"proprio: expected raw states [W, H, 23], got shape {proprio.shape}")
+        tokens = [self.prompt(prompt) for prompt in prompts]
+        return {"images": np.stack([self.resized(views) for views in images]),
+                "tokens": np.stack([t["tokens"] for t in tokens]),
+                "token_mask": np.stack([t["token_mask"] for t in tokens]), "proprio": proprio}

@@ -130,12 +130,8 @@ class CheckpointPolicy:
                     f"'prompt' {prompt!r} has {n_tokens} tokens; the model takes at most {self.transform.max_prompt_len}",
                 )
         n_worlds = len(prompts)
-        images = np.stack([self.transform.resized([observations["images"][c][w] for c in self.cameras])
-                           for w in range(n_worlds)])
-        tokens = [self.transform.prompt(prompt) for prompt in prompts]
-        batch = {"images": images, "tokens": np.stack([t["tokens"] for t in tokens]),
-                 "token_mask": np.stack([t["token_mask"] for t in tokens]),
-                 "proprio": np.asarray(observations["proprio"], np.float32)}
+        images = [[observations["images"][c][w] for c in self.cameras] for w in range(n_worlds)]
+        batch = self.transform.model_inputs(images, prompts, observations["proprio"])
         size = _padded_size(n_worlds)
         return {k: _pad_worlds(v, size) for k, v in batch.items()}
 
