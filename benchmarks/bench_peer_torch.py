@@ -36,7 +36,8 @@ from benchmarks.harness import environment, time_calls, write_json
 from vla_jax.models.flops import count_flops
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
-from vla_jax.models.vla import PROPRIO_FEATURES, VLAConfig
+from vla_jax.models.proprio import PROPRIO_FEATURES
+from vla_jax.models.vla import VLAConfig
 
 TIMM_NAMES = {"dino": "vit_large_patch14_reg4_dinov2", "siglip": "vit_so400m_patch14_siglip_224"}
 

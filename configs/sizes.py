@@ -1,15 +1,16 @@
 """`--size tiny|small|paper`: the model size and the run length and data volume that suit it.
 
 tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
-`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation) on two cores:
-800 steps of batch 16 (~3 epochs of the 80-episode dataset; 80 rather than 40 episodes took the
-`full` arm's rotation error from 112 % to 98 % of the zero-delta baseline and every other error
-down by 1-2 points, for ~2 more minutes of simulation) take the position, hand-joint and
-compact-space errors to about half the trivial baselines' or less. The end-effector rotation (the
-wrist's yaw turn to the cube, which 32-px images do not resolve) stays near the zero-delta
-baseline at this budget: its rest is a linear function of the proprio history, but the model does
-not pick it up within 800 steps (docs/STATUS.md lists what was tried). paper: the paper's
-hyperparameters at the 7B size, for a multi-GPU machine.
+`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation: 14 min 20 s on
+two cores) to beat the trivial baselines on every error: 1600 steps of batch 16 (~6 epochs of the
+80-episode dataset) take the position, hand-joint and compact-space errors to 28-49 % of the
+better baseline's and the end-effector rotation to 77-83 %. The rotation is the slow one: the
+wrist's yaw turn to the cube is not resolved by 32-px images, but its rest follows from the
+proprio history's motion, which the model reads once the increments are standardised
+(`vla_jax.models.proprio`); at 800 steps it stayed at 93 %, at 99 % with raw increments
+(docs/STATUS.md). 80 rather than 40 episodes took the rotation from 112 % to 98 % (raw
+increments) and every other error down by 1-2 points, for ~2 more minutes of simulation.
+paper: the paper's hyperparameters at the 7B size, for a multi-GPU machine.
 """
 
 from vla_jax.config.registry import Registry
@@ -43,7 +44,7 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
     # A hand camera sees the cubes up close (reach, grasp, yaw); the front camera sees the
     # collaborator's gesture.
     "data.cameras": ("hand_left", "front"),
-    "train.steps": 800,
+    "train.steps": 1600,
     "train.batch_size": 16,
     "train.log_every": 10,
     "train.eval_every": 0,

@@ -4,7 +4,9 @@ recording -> postprocess -> TFDS dataset + stats.json -> loader batches, compare
 post-processed trajectories they came from.
 """
 
+import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -14,9 +16,12 @@ from vla_jax.data.build import build_dataset, main as build_main
 from vla_jax.data.dataset import read_episodes, split_trajectories
 from vla_jax.data.loader import Loader, LoaderConfig, LoaderState, chunk_indices, history_indices, shard_batch
 from vla_jax.data.recording import decode_jpeg
+from vla_jax.data.stats import read_stats, stats_are_current
 from vla_jax.data.synthetic import write_synthetic_recording
 from vla_jax.data.trajectory import read_trajectory
 from vla_jax.data.transforms import DINO_NORMALIZE, IMAGENET_MEAN, IMAGENET_STD, SIGLIP_NORMALIZE, ResizeImage
+from vla_jax.experiment.datasets import dataset_name, ensure_dataset
+from vla_jax.models.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_FEATURES, frame_features
 
 SMALL = LoaderConfig(batch_size=4, image_size=16, workers=2, prefetch=2, max_prompt_len=32)
 
@@ -52,6 +57,50 @@ def test_stats_layout(dataset):
     train = [read_trajectory(path / "trajectories" / f"{i}.h5") for i in split["train"]]
     np.testing.assert_allclose(stats["proprio"]["mean"], np.concatenate([t.state for t in train]).mean(0), atol=1e-5)
     assert counts["frames"] == sum(len(read_trajectory(p)) for p in (path / "trajectories").glob("*.h5"))
+
+
+def test_proprio_feature_stats_come_from_train_episodes(dataset):
+    """Frame statistics over the train frames; increments only within an episode (a jump from one
+    episode's end to the next one's start is not a motion)."""
+    path, stats = dataset
+    train = [read_trajectory(path / "trajectories" / f"{i}.h5") for i in stats["split"]["train"]]
+    norm = dataclasses.replace(IDENTITY_PROPRIO_NORM, q01=tuple(stats["proprio"]["q01"]), q99=tuple(stats["proprio"]["q99"]))
+    frames = [np.asarray(frame_features(t.state, norm), np.float64) for t in train]
+    steps = np.concatenate([np.diff(f, axis=0) for f in frames])
+    features = stats["proprio_features"]
+    np.testing.assert_allclose(features["frame_mean"], np.concatenate(frames).mean(0), atol=1e-5)
+    np.testing.assert_allclose(features["frame_std"], np.concatenate(frames).std(0) + 1e-3, atol=1e-5)
+    np.testing.assert_allclose(features["step_mean"], steps.mean(0), atol=1e-6)
+    np.testing.assert_allclose(features["step_std"], steps.std(0) + 1e-3, atol=1e-6)
+    assert all(len(v) == PROPRIO_FEATURES for v in features.values())
+
+
+def test_stale_stats_are_named_and_refreshed_in_place(dataset, tmp_path, capsys):
+    """Statistics of older code: reading them names the fix; `--refresh-stats` rewrites stats.json
+    with the same split (equal to a fresh build's) and leaves tfds/ alone; the experiment cache
+    refreshes its own datasets."""
+    path, stats = dataset
+    copy = tmp_path / "ds"
+    shutil.copytree(path, copy)
+    old = {k: v for k, v in stats.items() if k != "proprio_features"} | {"version": 1}
+    (copy / "stats.json").write_text(json.dumps(old))
+    tfds_files = sorted(p.relative_to(copy) for p in (copy / "tfds").rglob("*"))
+    with pytest.raises(ValueError, match="got 1; expected 2.*--refresh-stats"):
+        read_stats(copy)
+    assert not stats_are_current(copy)
+    assert build_main(["--processed", str(copy), "--refresh-stats"]) == 0
+    assert json.loads((copy / "stats.json").read_text()) == json.loads(json.dumps(stats))
+    assert sorted(p.relative_to(copy) for p in (copy / "tfds").rglob("*")) == tfds_files
+    assert stats_are_current(copy) and not list(copy.glob(".stats.json.tmp-*"))
+    cached = tmp_path / "root" / dataset_name("pick", ("A",), 4, 0, 24) / "dataset"
+    shutil.copytree(path, cached)
+    (cached / "stats.json").write_text(json.dumps(old))
+    assert ensure_dataset(tmp_path / "root", "pick", ("A",), 4, 0, 0.25, 16, image_size=24) == cached
+    assert json.loads((cached / "stats.json").read_text()) == json.loads(json.dumps(stats))
+    (copy / "trajectories" / f"{stats['split']['val'][0]}.h5").unlink()
+    assert build_main(["--processed", str(copy), "--refresh-stats"]) == 1
+    assert "expected the trajectories this dataset was built from" in capsys.readouterr().err
+    assert json.loads((copy / "stats.json").read_text()) == json.loads(json.dumps(stats))  # untouched
 
 
 def test_split_is_deterministic_by_trajectory():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
-from vla_jax.models import lora, sizes, vla
+from vla_jax.models import lora, proprio, sizes, vla
 from vla_jax.models.llama import Llama
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
@@ -171,13 +171,24 @@ def test_scanned_layers_equal_unrolled(params):
     assert to_layer_layout(scanned["llm"], scan_layers=False).keys() == params["llm"].keys()
 
 
-def test_proprio_norm_maps_q01_q99_to_minus_one_one():
-    stats = {"q01": np.linspace(-1, 1, 23), "q99": np.linspace(1, 3, 23), "mean": np.zeros(23)}
-    norm = vla.ProprioNorm.from_stats(stats)
-    x = np.stack([stats["q01"], stats["q99"], (stats["q01"] + stats["q99"]) / 2, stats["q99"] + 5])
-    np.testing.assert_allclose(norm(x), [[-1] * 23, [1] * 23, [0] * 23, [1] * 23], atol=1e-6)
-    with pytest.raises(ValueError, match="q01"):
-        vla.ProprioNorm.from_stats({"q01": np.zeros(3), "q99": np.ones(3)})
+def _proprio_stats(q01, q99, frame=(0.0, 1.0), step=(0.0, 1.0)):
+    f = proprio.PROPRIO_FEATURES
+    return {"proprio": {"q01": q01, "q99": q99},
+            "proprio_features": {"frame_mean": np.full(f, frame[0]), "frame_std": np.full(f, frame[1]),
+                                 "step_mean": np.full(f, step[0]), "step_std": np.full(f, step[1])}}
+
+
+def test_proprio_bounds_map_q01_q99_to_minus_one_one():
+    q01, q99 = np.linspace(-1, 1, 23), np.linspace(1, 3, 23)
+    norm = proprio.ProprioNorm.from_stats(_proprio_stats(q01, q99))
+    x = np.stack([q01, q99, (q01 + q99) / 2, q99 + 5])
+    np.testing.assert_allclose(norm.bounds(x), [[-1] * 23, [1] * 23, [0] * 23, [1] * 23], atol=1e-6)
+    with pytest.raises(ValueError, match=r"stats\['proprio'\]\['q01'\]: has shape \(3,\), expected \(23,\)"):
+        proprio.ProprioNorm.from_stats(_proprio_stats(np.zeros(3), np.ones(3)))
+    bad = _proprio_stats(q01, q99)
+    bad["proprio_features"]["step_std"] = np.ones(24)
+    with pytest.raises(ValueError, match="step_std"):
+        proprio.ProprioNorm.from_stats(bad)
 
 
 def test_unknown_size_names_the_closest():
@@ -185,10 +196,10 @@ def test_unknown_size_names_the_closest():
         sizes.get_config("smal")
 
 
-def test_proprio_features_are_sign_invariant_and_read_yaw():
+def test_frame_features_are_sign_invariant_and_read_yaw():
     """The orientation features are two rotation-matrix columns: equal for q and -q (the recorded
     tool quaternion flips sign near w = 0), and cos/sin of the yaw for a downward tool."""
-    norm = vla.ProprioNorm.from_stats({"q01": -np.ones(23), "q99": np.ones(23)})
+    norm = proprio.ProprioNorm.from_stats(_proprio_stats(-np.ones(23), np.ones(23)))
     yaw = 0.3
     down = np.array([0.0, 1.0, 0.0, 0.0])  # 180 degrees about x: the tool points down
     turned = np.array([0.0, np.cos(yaw / 2), np.sin(yaw / 2), 0.0])  # yaw about z, then down
@@ -196,13 +207,34 @@ def test_proprio_features_are_sign_invariant_and_read_yaw():
     state[:, :3] = [0.2, -0.4, 0.6]
     state[0, 3:7], state[1, 3:7] = turned, -turned
     state[:, 7:] = 0.5
-    features = np.asarray(vla.proprio_features(state, norm))
-    assert features.shape == (2, vla.PROPRIO_FEATURES)
+    features = np.asarray(proprio.frame_features(state, norm))
+    assert features.shape == (2, proprio.PROPRIO_FEATURES)
     np.testing.assert_allclose(features[0], features[1], atol=1e-6)
     np.testing.assert_allclose(features[0, :3], [0.2, -0.4, 0.6], atol=1e-6)
     # R = Rz(yaw) Rx(pi): first column (cos, sin, 0), second (sin, -cos, 0).
     c, s = np.cos(yaw), np.sin(yaw)
     np.testing.assert_allclose(features[0, 3:9], [c, s, 0, s, -c, 0], atol=1e-6)
     np.testing.assert_allclose(features[0, 9:], 0.5, atol=1e-6)
-    plain = np.asarray(vla.proprio_features(np.concatenate([state[:1, :3], down[None], state[:1, 7:]], -1), norm))
+    plain = np.asarray(proprio.frame_features(np.concatenate([state[:1, :3], down[None], state[:1, 7:]], -1), norm))
     np.testing.assert_allclose(plain[0, 3:9], [1, 0, 0, 0, -1, 0], atol=1e-6)
+
+
+def test_proprio_features_are_the_standardised_current_frame_and_increments():
+    """Rows 0..H-2: (f[i+1] - f[i] - step_mean) / step_std; row H-1: (f[H-1] - frame_mean) / frame_std.
+    The map is invertible: the frames come back from the features and the statistics."""
+    rng = np.random.default_rng(0)
+    history = rng.normal(scale=0.3, size=(5, 3, 23)).astype(np.float32)
+    history[..., 3:7] /= np.linalg.norm(history[..., 3:7], axis=-1, keepdims=True)
+    norm = proprio.ProprioNorm.from_stats(_proprio_stats(-np.ones(23), np.ones(23), frame=(0.1, 2.0), step=(-0.05, 0.01)))
+    frames = np.asarray(proprio.frame_features(history, norm))
+    features = np.asarray(proprio.proprio_features(history, norm))
+    assert features.shape == (5, 3, proprio.PROPRIO_FEATURES)
+    np.testing.assert_allclose(features[:, 2], (frames[:, 2] - 0.1) / 2.0, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(features[:, :2], (np.diff(frames, axis=1) + 0.05) / 0.01, rtol=1e-4, atol=1e-3)
+    current = features[:, 2] * 2.0 + 0.1
+    steps = features[:, :2] * 0.01 - 0.05
+    recovered = np.stack([current - steps[:, 1] - steps[:, 0], current - steps[:, 1], current], axis=1)
+    np.testing.assert_allclose(recovered, frames, atol=1e-5)
+    # A padded history (the first frame repeated) reads as "not moving": zero raw increments.
+    still = np.asarray(proprio.proprio_features(np.repeat(history[:, :1], 3, axis=1), norm))
+    np.testing.assert_allclose(still[:, :2], 0.05 / 0.01, atol=1e-3)

@@ -9,6 +9,7 @@ from vla_jax.config.overrides import (
     ConfigError, apply_overrides, expand_sweep, from_dict, get_path, parse_assignments, to_dict,
 )
 from vla_jax.config.registry import Registry
+from vla_jax.models.proprio import ProprioNorm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -74,12 +75,21 @@ def test_sweep_is_cartesian_in_order():
         ("front", "top"), ("top",)]
 
 
+STATS = {"proprio": {"q01": [-1.0] * 23, "q99": [1.0] * 23},
+         "proprio_features": {k: [v] * 25 for k, v in (("frame_mean", 0.0), ("frame_std", 1.0),
+                                                     ("step_mean", 0.0), ("step_std", 1.0))}}
+
+
 def test_dict_round_trip_and_get_path():
     cfg = apply_overrides(Cfg(), {"optim.lr": "0.5", "cameras": "a,b"})
     assert from_dict(Cfg, to_dict(cfg)) == cfg
     assert get_path(cfg, "optim.lr") == 0.5
     with pytest.raises(ConfigError, match="unknown field 'stepss'.*did you mean 'steps'"):
         from_dict(Cfg, {"stepss": 1})
+    # A checkpoint's config from before a required field existed is named, not a TypeError.
+    partial = {k: v for k, v in to_dict(ProprioNorm.from_stats(STATS)).items() if k != "step_std"}
+    with pytest.raises(ConfigError, match="norm: field 'step_std' missing"):
+        from_dict(ProprioNorm, partial, "norm")
 
 
 def test_registry_closest_match_and_uniqueness():

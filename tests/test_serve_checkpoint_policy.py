@@ -18,6 +18,7 @@ from vla_jax.data.tokenizer import ByteTokenizer
 from vla_jax.data.transforms import ObservationTransform
 from vla_jax.experiment.config import ActionSpaceConfig, DataConfig, EvalConfig, LossConfig, RunConfig
 from vla_jax.models import vla
+from vla_jax.models.proprio import ProprioNorm, fit_feature_stats
 from vla_jax.models.lora import LoRAConfig, is_lora_path
 from vla_jax.models.sizes import get_config
 from vla_jax.models.trainable import trainable_mask
@@ -45,7 +46,9 @@ def make_stats(n_frames=200, seed=0):
                                        rng.normal(scale=0.05, size=(n_frames, 16))], -1)
     pca = fit_pca(actions[:, 7:])
     compact = np.asarray(jax.jit(compact_actions)(actions, states, pca))
-    return {"proprio": NormStats.compute(states).to_json(), "raw_action": NormStats.compute(actions).to_json(),
+    proprio = NormStats.compute(states)
+    return {"proprio": proprio.to_json(), "proprio_features": fit_feature_stats([states], proprio.q01, proprio.q99),
+            "raw_action": NormStats.compute(actions).to_json(),
             "compact_action": NormStats.compute(compact).to_json(), "hand_pca": pca.to_json()}
 
 
@@ -64,7 +67,7 @@ def _perturb_lora(params, key):
 def setup():
     stats = make_stats()
     model = dataclasses.replace(get_config("tiny", lora=LoRAConfig(rank=4, alpha=8.0)),
-                                proprio_norm=vla.ProprioNorm.from_stats(stats["proprio"]))
+                                proprio_norm=ProprioNorm.from_stats(stats))
     params = _perturb_lora(vla.init(jax.random.key(0), model), jax.random.key(1))
     codec = ActionCodec.from_stats(stats, "compact", 4)
     transform = ObservationTransform(model.image_size, MAX_PROMPT, ByteTokenizer())

@@ -225,6 +225,11 @@ def from_dict(cls: Any, data: Mapping[str, Any], where: str = "config") -> Any:
     if unknown:
         key = sorted(unknown)[0]
         raise ConfigError(f"{where}: unknown field '{key}'" + _closest(key, list(names)))
+    required = [f.name for f in dataclasses.fields(cls) if f.name not in data
+                and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    if required:
+        raise ConfigError(f"{where}: field '{required[0]}' missing (required fields: {required}; a config "
+                          f"written by older code may predate them)")
     kwargs = {}
     for name, value in data.items():
         tp = hints[name]

@@ -1,16 +1,20 @@
 """Post-processed trajectories -> TFDS dataset + stats.json, in one dataset folder.
 
     python -m vla_jax.data.build --processed DIR [--out DIR] [--val-fraction 0.1] [--seed 0] [--chunk 16]
+    python -m vla_jax.data.build --processed DIR [--out DIR] --refresh-stats
 
 --processed is the --out folder of `vla_jax.data.postprocess` (it holds trajectories/); --out
 defaults to the same folder, which then holds everything: trajectories/, tfds/, stats.json.
 The build writes into a temporary folder and moves tfds/ and stats.json in at the end. It
-refuses to overwrite an existing dataset (nothing in --out is lost).
+refuses to overwrite an existing dataset (nothing in --out is lost). `--refresh-stats` instead
+recomputes an existing dataset's stats.json with this code's statistics (same split, same chunk;
+for a dataset built by older code) and replaces it atomically; tfds/ is left as it is.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import tempfile
@@ -33,11 +37,7 @@ def build_dataset(processed_dir, out_dir=None, *, val_fraction: float = 0.1, see
         if existing.exists():
             raise FileExistsError(f"{existing}: field '--out': a dataset is already there; expected a folder "
                                   f"without tfds/ and {STATS_FILE} (remove them or choose another --out)")
-    paths = sorted((processed_dir / "trajectories").glob("*.h5"))
-    if not paths:
-        raise FileNotFoundError(f"{processed_dir / 'trajectories'}: field '--processed': no trajectory files; "
-                                f"expected *.h5 written by `python -m vla_jax.data.postprocess`")
-    trajectories = [read_trajectory(p) for p in tqdm(paths, desc="reading trajectories", unit="file")]
+    paths, trajectories = _read_trajectories(processed_dir)
     cameras = {t.cameras for t in trajectories}
     if len(cameras) != 1:
         raise ValueError(f"{processed_dir}: field 'cameras': trajectories disagree {sorted(cameras)}; expected one camera set")
@@ -58,6 +58,38 @@ def build_dataset(processed_dir, out_dir=None, *, val_fraction: float = 0.1, see
     return stats
 
 
+def _read_trajectories(processed_dir: Path) -> tuple[list[Path], list]:
+    paths = sorted((processed_dir / "trajectories").glob("*.h5"))
+    if not paths:
+        raise FileNotFoundError(f"{processed_dir / 'trajectories'}: field '--processed': no trajectory files; "
+                                f"expected *.h5 written by `python -m vla_jax.data.postprocess`")
+    return paths, [read_trajectory(p) for p in tqdm(paths, desc="reading trajectories", unit="file")]
+
+
+def refresh_stats(processed_dir, out_dir=None) -> dict:
+    """Recompute the dataset's stats.json (in `out_dir`, default `processed_dir`) from the
+    trajectories in `processed_dir` with the split and chunk it records; returns the new statistics."""
+    processed_dir = Path(processed_dir)
+    path = (Path(out_dir) if out_dir is not None else processed_dir) / STATS_FILE
+    try:
+        old = json.loads(path.read_text())
+        split, chunk = old["split"], int(old["chunk"])
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{path}: field '--out': no {STATS_FILE}; expected a built dataset to refresh") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{path}: fields 'split' and 'chunk': unreadable ({e!r}); expected the statistics "
+                         f"written by `python -m vla_jax.data.build` (rebuild the dataset instead)") from None
+    paths, trajectories = _read_trajectories(processed_dir)
+    found, wanted = {p.stem for p in paths}, set(split["train"]) | set(split["val"])
+    if found != wanted:
+        raise ValueError(f"{processed_dir / 'trajectories'}: field '--processed': holds {len(found)} trajectories, "
+                         f"{path} splits {len(wanted)} others ({sorted(found ^ wanted)[:3]}...); expected the "
+                         f"trajectories this dataset was built from")
+    stats = compute_stats(trajectories, split, chunk=chunk)
+    write_stats(stats, path.parent)
+    return stats
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m vla_jax.data.build", description=__doc__.split("\n")[0])
     parser.add_argument("--processed", required=True, type=Path)
@@ -65,9 +97,12 @@ def main(argv=None) -> int:
     parser.add_argument("--val-fraction", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk", type=int, default=16, help="action chunk used for the compact-action statistics")
+    parser.add_argument("--refresh-stats", action="store_true",
+                        help="recompute an existing dataset's stats.json with this code (same split and chunk)")
     args = parser.parse_args(argv)
     try:
-        stats = build_dataset(args.processed, args.out, val_fraction=args.val_fraction, seed=args.seed, chunk=args.chunk)
+        stats = (refresh_stats(args.processed, args.out) if args.refresh_stats else
+                 build_dataset(args.processed, args.out, val_fraction=args.val_fraction, seed=args.seed, chunk=args.chunk))
     except (FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

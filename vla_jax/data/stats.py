@@ -4,6 +4,9 @@ Computed once when the dataset is built; training, evaluation and serving read t
 and checkpoints carry a copy. Normalisers and the hand-joint PCA come from the **train** split
 only (validation must not leak into the model's preprocessing); counts cover both splits.
 
+"proprio_features" are the proprio encoding's standardisation (`vla_jax.models.proprio`): the
+per-feature mean and std of the train frames and of their within-episode increments.
+
 The compact-action statistics pool every step of every action chunk, encoded relative to the
 chunk's current state, because that is what the codec produces inside the train step
 (`compact_actions(raw[t:t+K], state[t, None])`); chunk steps past an episode's end are left out.
@@ -13,16 +16,19 @@ from __future__ import annotations
 
 import collections
 import json
+import os
 from pathlib import Path
 
 import numpy as np
 
 from vla_jax.actions.codec import PCA, compact_actions, fit_pca
 from vla_jax.actions.normalize import NormStats
+from vla_jax.models.proprio import fit_feature_stats
 
-STATS_VERSION = 1
+# 2: "proprio_features" added (the proprio history as standardised current frame + increments).
+STATS_VERSION = 2
 STATS_FILE = "stats.json"
-REQUIRED_KEYS = ("version", "proprio", "raw_action", "compact_action", "hand_pca", "counts", "split")
+REQUIRED_KEYS = ("version", "proprio", "proprio_features", "raw_action", "compact_action", "hand_pca", "counts", "split")
 
 
 def chunk_pairs(action: np.ndarray, state: np.ndarray, chunk: int) -> tuple[np.ndarray, np.ndarray]:
@@ -48,11 +54,13 @@ def compute_stats(trajectories: list, split: dict, chunk: int = 16) -> dict:
     raw_chunk = np.concatenate([p[0] for p in pairs])
     ref_state = np.concatenate([p[1] for p in pairs])
     compact = np.asarray(compact_actions(raw_chunk, ref_state, pca))
+    proprio = NormStats.compute(state)
     per_task = collections.Counter(t.task for t in trajectories)
     per_collaborator = collections.Counter(t.collaborator for t in trajectories)
     return {
         "version": STATS_VERSION,
-        "proprio": NormStats.compute(state).to_json(),
+        "proprio": proprio.to_json(),
+        "proprio_features": fit_feature_stats([t.state for t in train], proprio.q01, proprio.q99),
         "raw_action": NormStats.compute(action).to_json(),
         "compact_action": NormStats.compute(compact).to_json(),
         "hand_pca": pca.to_json(),
@@ -71,9 +79,20 @@ def compute_stats(trajectories: list, split: dict, chunk: int = 16) -> dict:
 
 
 def write_stats(stats: dict, dataset_dir) -> Path:
+    """Write stats.json atomically: a reader sees the old file or the new one, never a partial one."""
     path = Path(dataset_dir) / STATS_FILE
-    path.write_text(json.dumps(stats, indent=1))
+    tmp = path.with_name(f".{STATS_FILE}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(stats, indent=1))
+    os.replace(tmp, path)
     return path
+
+
+def stats_are_current(dataset_dir) -> bool:
+    """Whether the dataset folder's stats.json was written by this code's statistics version."""
+    try:
+        return json.loads((Path(dataset_dir) / STATS_FILE).read_text()).get("version") == STATS_VERSION
+    except (FileNotFoundError, json.JSONDecodeError, AttributeError):
+        return False
 
 
 def read_stats(path) -> dict:
@@ -88,11 +107,13 @@ def read_stats(path) -> dict:
                                 f"`python -m vla_jax.data.build`") from None
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: field '<file>': not valid JSON ({e})") from None
+    if stats.get("version") != STATS_VERSION:
+        raise ValueError(f"{path}: field 'version': got {stats.get('version')}; expected {STATS_VERSION} (statistics "
+                         f"of older code: recompute them in place with `python -m vla_jax.data.build --processed "
+                         f"DIR --out {path.parent} --refresh-stats`, DIR the folder holding trajectories/)")
     missing = [k for k in REQUIRED_KEYS if k not in stats]
     if missing:
         raise ValueError(f"{path}: fields {missing} missing; expected keys {list(REQUIRED_KEYS)}")
-    if stats["version"] != STATS_VERSION:
-        raise ValueError(f"{path}: field 'version': got {stats['version']}; expected {STATS_VERSION}")
     return stats
 
 

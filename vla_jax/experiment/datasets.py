@@ -19,9 +19,9 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from vla_jax.data.build import build_dataset
+from vla_jax.data.build import build_dataset, refresh_stats
 from vla_jax.data.postprocess import postprocess
-from vla_jax.data.stats import STATS_FILE
+from vla_jax.data.stats import STATS_FILE, stats_are_current
 from vla_jax.experiment.config import DataConfig
 
 
@@ -51,6 +51,9 @@ def ensure_dataset(
     final = root / dataset_name(task, collaborators, episodes, seed, image_size)
     dataset_dir = final / "dataset"
     if (dataset_dir / STATS_FILE).exists():
+        if not stats_are_current(dataset_dir):
+            print(f"{dataset_dir}: recomputing {STATS_FILE} written by older code (the recordings are reused)")
+            refresh_stats(dataset_dir)
         return dataset_dir
     if final.exists():
         raise FileExistsError(

@@ -25,7 +25,8 @@ from __future__ import annotations
 import dataclasses
 
 from vla_jax.models.heads import NUM_KEYPOINTS, NUM_TARGETS
-from vla_jax.models.vla import PROPRIO_FEATURES, VLAConfig
+from vla_jax.models.proprio import PROPRIO_FEATURES
+from vla_jax.models.vla import VLAConfig
 from vla_jax.models.vit import ViTConfig
 
 

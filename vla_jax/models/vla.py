@@ -11,15 +11,11 @@ masked out as a key. Positions count only real tokens, so padding never shifts a
 and a prompt means the same whatever the batch's padded length. The prompt `tokens` carry no BOS:
 the model adds `config.bos_id` itself.
 
-Proprio normalisation lives in the config (`proprio_norm`, built from the dataset's q01/q99 by
-`ProprioNorm.from_stats`): the batch carries raw proprio, as docs/ARCHITECTURE.md says, and a
-checkpoint's config then holds exactly the statistics the model was trained with. The orientation
-enters the proprio projector as the first two columns of its rotation matrix, not as the
-quaternion (`proprio_features`): `q` and `-q` are one rotation, and the recorded tool quaternion
-(sign fixed by `w >= 0`) flips sign back and forth whenever `w` is near 0, which is every
-downward-pointing pose of this rig, so its components would be noise to the network. History slots
-marked by `proprio_pad` already repeat the episode's first frame (the loader pads that way), so
-the model uses them as they are.
+The proprio history enters through `vla_jax.models.proprio` (the current frame and its increments,
+standardised with the dataset's statistics). Those statistics live in the config
+(`proprio_norm`, built by `ProprioNorm.from_stats`): the batch carries raw proprio, as
+docs/ARCHITECTURE.md says, and a checkpoint's config then holds exactly the statistics the model
+was trained with.
 
 `train` and `rng` are part of the model contract; no layer of this model is stochastic (OFT
 trains LoRA without dropout), so neither changes the output.
@@ -29,60 +25,20 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Mapping
+from typing import Mapping
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vla_jax.actions.rotation import quat_to_matrix
 from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
 from vla_jax.models.llama import Llama, LlamaConfig
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.projector import ProprioProjector, VisionProjector
+from vla_jax.models.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_DIM, ProprioNorm, proprio_features
 from vla_jax.models.vit import ViT, ViTConfig
-
-PROPRIO_DIM = 23
-
-
-@dataclasses.dataclass(frozen=True)
-class ProprioNorm:
-    """OpenVLA's BOUNDS_Q99 normaliser: x -> clip(2 (x - q01) / (q99 - q01) - 1, -1, 1), per dimension."""
-
-    q01: tuple[float, ...]
-    q99: tuple[float, ...]
-
-    @classmethod
-    def from_stats(cls, proprio_stats: Any) -> "ProprioNorm":
-        """From the dataset's "proprio" statistics: a mapping or a NormStats with q01 and q99."""
-        def field(name):
-            value = proprio_stats[name] if isinstance(proprio_stats, Mapping) else getattr(proprio_stats, name)
-            value = np.asarray(value, np.float64).reshape(-1)
-            if value.shape != (PROPRIO_DIM,):
-                raise ValueError(f"ProprioNorm.from_stats: proprio {name} has shape {value.shape}, expected ({PROPRIO_DIM},)")
-            return tuple(float(v) for v in value)
-        return cls(field("q01"), field("q99"))
-
-    def __call__(self, proprio: jax.Array) -> jax.Array:
-        low, high = jnp.asarray(self.q01, jnp.float32), jnp.asarray(self.q99, jnp.float32)
-        scaled = 2.0 * (proprio.astype(jnp.float32) - low) / jnp.maximum(high - low, 1e-8) - 1.0
-        return jnp.clip(scaled, -1.0, 1.0)
-
-
-IDENTITY_PROPRIO_NORM = ProprioNorm((-1.0,) * PROPRIO_DIM, (1.0,) * PROPRIO_DIM)
-PROPRIO_FEATURES = PROPRIO_DIM - 4 + 6  # per frame: the quaternion replaced by two matrix columns
-
-
-def proprio_features(proprio: jax.Array, norm: ProprioNorm) -> jax.Array:
-    """Raw proprio `[..., 23]` -> the projector's input `[..., 25]`: normalised position (3), the
-    first two columns of the tool's rotation matrix (6, already in [-1, 1]; continuous and equal
-    for `q` and `-q`, unlike the quaternion), normalised hand joints (16)."""
-    scaled = norm(proprio)
-    columns = quat_to_matrix(proprio[..., 3:7].astype(jnp.float32))[..., :, :2]
-    columns = jnp.swapaxes(columns, -1, -2).reshape(proprio.shape[:-1] + (6,))
-    return jnp.concatenate([scaled[..., :3], columns, scaled[..., 7:]], axis=-1)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -22,6 +22,7 @@ from vla_jax.experiment.config import RunConfig
 from vla_jax.experiment.datasets import heldout_datasets, task_names, training_dataset
 from vla_jax.experiment.results import BASELINES_FILE, save_baselines, write_evaluation
 from vla_jax.models import vla
+from vla_jax.models.proprio import ProprioNorm
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.train.evaluate import OfflineEvaluator
 from vla_jax.train.objective import composite_loss
@@ -64,7 +65,7 @@ def loader_config(config: RunConfig, batch_size: int, split: str, shuffle: bool,
 
 def model_config(config: RunConfig, stats: dict) -> vla.VLAConfig:
     """The run's model config with the dataset's proprio normaliser (kept in every checkpoint)."""
-    return dataclasses.replace(config.model, proprio_norm=vla.ProprioNorm.from_stats(stats["proprio"]))
+    return dataclasses.replace(config.model, proprio_norm=ProprioNorm.from_stats(stats))
 
 
 def evaluation_loaders(config: RunConfig, dataset_dir, heldout: dict, stats: dict) -> dict[str, Loader]:
