@@ -104,8 +104,6 @@ def main(argv=None) -> dict:
     parser.add_argument("--lora-rank", type=int, default=None, help="default: the size's own")
     parser.add_argument("--scan-layers", action="store_true", help="lax.scan over stacked LLM layers (default: unrolled)")
     parser.add_argument("--attention", choices=("xla", "cudnn"), default=None, help="default: JAX's own choice")
-    parser.add_argument("--vit-attention", choices=("xla", "cudnn"), default=None,
-                        help="the vision encoders' attention (default: the same as --attention)")
     parser.add_argument("--warmup", type=int, default=5)
     parser.add_argument("--iters", type=int, default=50)
     parser.add_argument("--profile", default=None, help="directory for a jax.profiler trace of 3 calls")
@@ -117,15 +115,14 @@ def main(argv=None) -> dict:
     if args.compile_cache:
         enable_compilation_cache(args.compile_cache)
     config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank,
-                          attention=args.attention, vit_attention=args.vit_attention)
+                          attention=args.attention)
     rate = measured_matmul_tflops()
     print(f"bf16 matmul rate {rate:.0f} TFLOP/s")
     params, build_s = build_params(config, seed=0)
     print(f"parameters built in {build_s:.1f} s: {len(jax.tree.leaves(params))} buffers")
     predict = inference.make_predict(config, synthetic_codec(config.action_dim))
     record = environment({"benchmark": "infer", "size": args.size, "prompt_length": args.prompt_length,
-                          "scan_layers": args.scan_layers, "attention": args.attention,
-                          "vit_attention": args.vit_attention or args.attention, **jax_device_info(),
+                          "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
                           "matmul_tflops": rate, "param_build_s": build_s,
                           "params": int(sum(x.size for x in jax.tree.leaves(params))),
                           "argument_buffers": len(jax.tree.leaves(params))})

@@ -6,7 +6,11 @@ import jax
 import numpy as np
 
 from benchmarks import bench_infer, harness
+from configs.arms import ARMS
+from configs.sizes import SIZES
+from experiments.registry import EXPERIMENTS
 from vla_jax.data import transforms
+from vla_jax.experiment.runner import Launch, plan
 from vla_jax.models import inference, llama, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
@@ -47,3 +51,15 @@ def test_a_scanned_training_layout_predicts_what_the_unrolled_one_does():
     reference = inference.make_predict(unrolled, codec)(inference.inference_params(params, unrolled), observation)
     served = inference.make_predict(scanned, codec)(inference.inference_params(stacked, scanned), observation)
     np.testing.assert_allclose(np.asarray(served), np.asarray(reference), rtol=1e-5, atol=1e-5)
+
+
+def test_inference_config_unrolls_and_gives_the_vits_the_llms_attention():
+    """The `paper` preset trains scanned, rematerialised layers with XLA's attention in the ViTs
+    (cuDNN's backward rejects their 261 tokens); serving unrolls, drops remat, and runs every
+    encoder on cuDNN's forward."""
+    trained = plan(EXPERIMENTS.get("paper"), ARMS, SIZES, Launch())[0][1].model
+    assert trained.llm.scan_layers and trained.siglip.attention == trained.dino.attention == "xla"
+    served = inference.inference_config(trained)
+    assert not served.llm.scan_layers and served.llm.remat_policy is None
+    assert served.llm.attention == served.siglip.attention == served.dino.attention == "cudnn"
+    assert dataclasses.replace(served, llm=trained.llm, siglip=trained.siglip, dino=trained.dino) == trained

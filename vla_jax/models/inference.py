@@ -8,6 +8,8 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
 - the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
   stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
   against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
+- the ViTs run the LLM's attention kernel too (cuDNN's at the `paper` size) whatever training
+  used: 22.9 ms against 23.7 ms with XLA's in the ViTs at 2 images on an H100, same call;
 - every parameter is cast once to the activation dtype (bfloat16 at the `paper` size): no
   per-call casts of a 7B tree, half the bytes of float32 weights read per call;
 - images travel to the device as uint8 (a quarter of the bytes of float32, and one copy instead
@@ -44,8 +46,13 @@ GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0}
 
 
 def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
-    """The model config `predict` runs: unrolled LLM layers, no rematerialisation (a training choice)."""
-    return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=False, remat_policy=None))
+    """The model config `predict` runs: unrolled LLM layers, no rematerialisation, and the ViTs on
+    the LLM's attention implementation (the `paper` preset trains them on XLA's only because
+    cuDNN's flash backward rejects their 261 tokens; the forward takes them)."""
+    vit = {"attention": config.llm.attention}
+    return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=False, remat_policy=None),
+                               siglip=dataclasses.replace(config.siglip, **vit),
+                               dino=dataclasses.replace(config.dino, **vit))
 
 
 def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
