@@ -13,8 +13,9 @@ This is a fixed invertible linear map of the H frames' features, so the projecto
 exactly the functions it could before; what changes is the scale the optimiser sees. The
 increments are ~100 times smaller than the frames (the wrist's yaw moves a few hundredths of a
 radian per 0.1 s), so as raw inputs the motion they carry took thousands of Adam steps to be
-picked up; standardised, the `small` run's end-effector rotation error went from 99 % to 81 % of
-the zero-delta baseline (docs/STATUS.md).
+picked up; standardised (and trained 1600 steps instead of 800), the default `ablation_film`
+run's end-effector rotation error went from 99 % to 83 % (`full`) and 77 % (`+film`) of the
+zero-delta baseline (docs/STATUS.md).
 
 History slots the loader padded (before the episode start) repeat the first frame, so their
 increments are zero: "not moving", which is what the robot was doing.
