@@ -82,9 +82,9 @@ def refresh_stats(processed_dir, out_dir=None) -> dict:
     paths, trajectories = _read_trajectories(processed_dir)
     found, wanted = {p.stem for p in paths}, set(split["train"]) | set(split["val"])
     if found != wanted:
-        raise ValueError(f"{processed_dir / 'trajectories'}: field '--processed': holds {len(found)} trajectories, "
-                         f"{path} splits {len(wanted)} others ({sorted(found ^ wanted)[:3]}...); expected the "
-                         f"trajectories this dataset was built from")
+        raise ValueError(f"{processed_dir / 'trajectories'}: field '--processed': holds {len(found)} trajectories "
+                         f"and {path} splits {len(wanted)}, differing in {sorted(found ^ wanted)[:3]}; expected "
+                         f"the trajectories this dataset was built from")
     stats = compute_stats(trajectories, split, chunk=chunk)
     write_stats(stats, path.parent)
     return stats
