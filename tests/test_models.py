@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
-from vla_jax.models import lora, proprio, sizes, vla
+from vla_jax.models import film, llama, lora, proprio, sizes, vla
 from vla_jax.models.llama import Llama
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
@@ -64,6 +64,46 @@ def test_merged_lora_equals_unmerged(params):
     merged = lora.merge_lora(trained, TINY.lora)
     assert not any(lora.is_lora_path(k) for k in traverse_util.flatten_dict(merged))
     np.testing.assert_allclose(actions(merged, batch), unmerged, atol=1e-5, rtol=1e-5)
+
+
+def test_fused_projections_equal_separate_ones(params):
+    """q/k/v and gate/up joined into one kernel each compute the same actions; the fused tree has
+    3 fewer kernels a layer, of the summed widths, in either layer layout; adapters are refused."""
+    batch = random_batch(TINY)
+    trained = lora.merge_lora(randomise(params, lambda k: k[-1] == "lora_b", scale=0.05), TINY.lora)
+    fused_config = dataclasses.replace(TINY, llm=dataclasses.replace(TINY.llm, fused_projections=True))
+    fused = {**trained, "llm": llama.fuse_projections(trained["llm"])}
+    cfg, layer = TINY.llm, fused["llm"]["layers_0"]
+    assert set(layer["attn"]) == {"qkv_proj", "o_proj"} and set(layer["mlp"]) == {"gate_up_proj", "down_proj"}
+    assert layer["attn"]["qkv_proj"]["kernel"].shape == (cfg.width, (cfg.heads + 2 * cfg.kv_heads) * cfg.head_dim)
+    np.testing.assert_array_equal(layer["mlp"]["gate_up_proj"]["kernel"][:, cfg.mlp_dim:],
+                                  trained["llm"]["layers_0"]["mlp"]["up_proj"]["kernel"])
+    np.testing.assert_allclose(actions(fused, batch, fused_config), actions(trained, batch), atol=1e-5, rtol=1e-5)
+    stacked = llama.fuse_projections(llama.to_layer_layout(trained["llm"], scan_layers=True))
+    np.testing.assert_array_equal(stacked["layers"]["attn"]["qkv_proj"]["kernel"][1],
+                                  fused["llm"]["layers_1"]["attn"]["qkv_proj"]["kernel"])
+    with pytest.raises(ValueError, match="LoRA adapters present.*merge them first"):
+        llama.fuse_projections(params["llm"])
+
+
+def test_fused_film_equals_per_block_film(params):
+    """Every block's FiLM joined into one product per ViT computes the same actions; its kernel
+    holds block i's gamma then beta in columns [2iD, (2i+2)D); a tree without FiLM is unchanged."""
+    batch = random_batch(TINY)
+    trained = randomise(params, lambda k: "film" in k, scale=0.05)
+    assert not np.allclose(actions(trained, batch), actions(params, batch), atol=1e-4)  # FiLM acts
+    fused = {**trained, "siglip": film.fuse_film(trained["siglip"]), "dino": film.fuse_film(trained["dino"])}
+    d = TINY.siglip.width
+    kernel = fused["siglip"]["film"]["kernel"]
+    assert kernel.shape == (TINY.llm.width, TINY.siglip.depth * 2 * d)
+    assert not any("film" in block for name, block in fused["siglip"].items() if name.startswith("blocks_"))
+    np.testing.assert_array_equal(kernel[:, 3 * d:4 * d], trained["siglip"]["blocks_1"]["film"]["beta"]["kernel"])
+    fused_config = dataclasses.replace(TINY, siglip=dataclasses.replace(TINY.siglip, fused_film=True),
+                                       dino=dataclasses.replace(TINY.dino, fused_film=True))
+    np.testing.assert_allclose(actions(fused, batch, fused_config), actions(trained, batch), atol=1e-5, rtol=1e-5)
+    plain = traverse_util.unflatten_dict({k: v for k, v in traverse_util.flatten_dict(trained["dino"]).items()
+                                          if "film" not in k})
+    assert film.fuse_film(plain) is plain
 
 
 def test_film_at_init_equals_no_film(params):

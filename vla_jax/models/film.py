@@ -15,6 +15,10 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+from flax import traverse_util
+
+# Where `fuse_film` puts a ViT's fused modulation (`FusedFiLM`): the ViT's own "film" subtree.
+FUSED_FILM = "film"
 
 
 def prompt_condition(embeddings: jax.Array, mask: jax.Array) -> jax.Array:
@@ -25,15 +29,52 @@ def prompt_condition(embeddings: jax.Array, mask: jax.Array) -> jax.Array:
 
 
 class FiLM(nn.Module):
-    """Feature-wise affine modulation of `x` [B, T, D] by a condition [B, C]."""
+    """One block's modulation: a condition [B, C] -> gamma, beta [B, D], computed in `dtype`."""
 
+    width: int
     dtype: Any = jnp.float32
 
     @nn.compact
-    def __call__(self, x: jax.Array, condition: jax.Array) -> jax.Array:
-        width = x.shape[-1]
-        gamma = nn.Dense(width, kernel_init=nn.initializers.zeros, name="gamma")(condition)
-        beta = nn.Dense(width, kernel_init=nn.initializers.zeros, name="beta")(condition)
-        gamma = gamma.astype(self.dtype)[:, None, :]
-        beta = beta.astype(self.dtype)[:, None, :]
-        return x * (1 + gamma) + beta
+    def __call__(self, condition: jax.Array) -> tuple[jax.Array, jax.Array]:
+        gamma = nn.Dense(self.width, kernel_init=nn.initializers.zeros, dtype=self.dtype, name="gamma")(condition)
+        beta = nn.Dense(self.width, kernel_init=nn.initializers.zeros, dtype=self.dtype, name="beta")(condition)
+        return gamma, beta
+
+
+def modulate(x: jax.Array, gamma: jax.Array, beta: jax.Array) -> jax.Array:
+    """x [B, T, D] * (1 + gamma) + beta, gamma and beta [B, D]."""
+    return x * (1 + gamma.astype(x.dtype)[:, None, :]) + beta.astype(x.dtype)[:, None, :]
+
+
+class FusedFiLM(nn.Module):
+    """Every block's modulation in one product: a condition [B, C] -> [B, depth, 2, D] (gamma,
+    beta). The serving layout of `depth` FiLM modules (`fuse_film`): one matrix product and two
+    argument buffers instead of 2 x depth of each."""
+
+    depth: int
+    width: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, condition: jax.Array) -> jax.Array:
+        features = self.depth * 2 * self.width
+        kernel = self.param("kernel", nn.initializers.zeros, (condition.shape[-1], features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (features,), jnp.float32)
+        out = jnp.dot(condition.astype(self.dtype), kernel.astype(self.dtype)) + bias.astype(self.dtype)
+        return out.reshape(condition.shape[0], self.depth, 2, self.width)
+
+
+def fuse_film(vit_params: dict) -> dict:
+    """A ViT tree's per-block FiLM (`blocks_i/film/{gamma,beta}`) as one `FusedFiLM` (`film`:
+    kernel [C, depth x 2 x D], block-major, gamma before beta); other leaves untouched. A tree
+    without FiLM comes back unchanged."""
+    flat = traverse_util.flatten_dict(vit_params)
+    film = {k: v for k, v in flat.items() if len(k) == 4 and k[1] == "film"}
+    if not film:
+        return vit_params
+    depth = 1 + max(int(k[0].removeprefix("blocks_")) for k in film)
+    rest = {k: v for k, v in flat.items() if k not in film}
+    for leaf in ("kernel", "bias"):
+        parts = [film[(f"blocks_{i}", "film", part, leaf)] for i in range(depth) for part in ("gamma", "beta")]
+        rest[(FUSED_FILM, leaf)] = jnp.concatenate(parts, axis=-1)
+    return traverse_util.unflatten_dict(rest)

@@ -5,6 +5,11 @@ A action dim.
 
 What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/PERFORMANCE.md):
 - LoRA is merged into the kernels once (`inference_params`), so a call runs the base matmuls only;
+- each LLM layer's q/k/v and gate/up kernels are joined once into one product each
+  (`llama.fuse_projections`): 3 fewer matrix products and argument buffers a layer;
+- each ViT's FiLM runs as one product for all its blocks (`film.fuse_film`), in the activation
+  dtype: at the `paper` size 2 instead of 102 small float32 products, each of which had first
+  converted its bfloat16 kernel to float32 on every call;
 - the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
   stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
   against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
@@ -36,7 +41,8 @@ from vla_jax.actions.codec import ActionCodec
 # The training transforms' per-encoder normalisations, applied here on the device.
 from vla_jax.data.transforms import IMAGENET_MEAN, IMAGENET_STD, SIGLIP_MEAN, SIGLIP_STD
 from vla_jax.models import vla
-from vla_jax.models.llama import to_layer_layout
+from vla_jax.models.film import fuse_film
+from vla_jax.models.llama import fuse_projections, to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
 
@@ -46,22 +52,27 @@ GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0}
 
 
 def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
-    """The model config `predict` runs: unrolled LLM layers, no rematerialisation, and the ViTs on
-    the LLM's attention implementation (the `paper` preset trains them on XLA's only because
-    cuDNN's flash backward rejects their 261 tokens; the forward takes them)."""
-    vit = {"attention": config.llm.attention}
-    return dataclasses.replace(config, llm=dataclasses.replace(config.llm, scan_layers=False, remat_policy=None),
+    """The model config `predict` runs: unrolled LLM layers with fused q/k/v and gate/up products,
+    no rematerialisation, each ViT's FiLM in one product, and the ViTs on the LLM's attention
+    implementation (the `paper` preset trains them on XLA's only because cuDNN's flash backward
+    rejects their 261 tokens; the forward takes them)."""
+    vit = {"attention": config.llm.attention, "fused_film": True}
+    llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True)
+    return dataclasses.replace(config, llm=llm,
                                siglip=dataclasses.replace(config.siglip, **vit),
                                dino=dataclasses.replace(config.dino, **vit))
 
 
 def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
-    """The tree `predict` runs on: LoRA merged, no hand head, unrolled LLM layers, every floating
-    leaf in the config's activation dtype, vectors packed. `params` in `config`'s layout."""
+    """The tree `predict` runs on: LoRA merged, no hand head, every floating leaf in the config's
+    activation dtype, unrolled LLM layers with fused projections, fused FiLM, vectors packed.
+    `params` in `config`'s layout."""
     dtype = jnp.dtype(config.dtype)
     merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
-    merged["llm"] = to_layer_layout(merged["llm"], scan_layers=False)
-    return pack(jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged))
+    merged = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
+    merged["llm"] = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
+    merged["siglip"], merged["dino"] = fuse_film(merged["siglip"]), fuse_film(merged["dino"])
+    return pack(merged)
 
 
 def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:

@@ -8,6 +8,8 @@ positions and a boolean attention mask, so the VLA can build its own sequence an
 `logits` adds the LM head for the standalone language model. Layers are either unrolled
 (`layers_0`, `layers_1`, ...) or one `lax.scan` over stacked weights (`layers`, leading axis =
 layer) with optional rematerialisation, by config (`to_layer_layout` converts between the two).
+Serving fuses each layer's q/k/v and gate/up projections into one product each
+(`fused_projections`, built from trained weights by `fuse_projections`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import jax
 import jax.numpy as jnp
 from flax import traverse_util
 
-from vla_jax.models.lora import Dense, LoRAConfig
+from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,6 +40,10 @@ class LlamaConfig:
     # jax.nn.dot_product_attention's implementation: None (JAX's default, XLA's, which materialises
     # the T x T scores), "xla", or "cudnn" (the fused flash kernel; GPU, bf16/fp16 only).
     attention: str | None = None
+    # q/k/v as one `qkv_proj` and gate/up as one `gate_up_proj` product: the serving layout
+    # (`fuse_projections` builds it from trained weights). Training keeps them apart, so each
+    # projection carries its own LoRA adapter as PEFT's do.
+    fused_projections: bool = False
 
     def __post_init__(self):
         if self.width % self.heads or self.heads % self.kv_heads:
@@ -89,9 +95,14 @@ class Attention(nn.Module):
         cfg = self.config
         b, t, _ = x.shape
         e = cfg.head_dim
-        q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(x)
-        k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(x)
-        v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
+        if cfg.fused_projections:
+            qkv = Dense((cfg.heads + 2 * cfg.kv_heads) * e, self.lora, use_bias=False, dtype=self.dtype,
+                        name="qkv_proj")(x)
+            q, k, v = jnp.split(qkv, [cfg.heads * e, (cfg.heads + cfg.kv_heads) * e], axis=-1)
+        else:
+            q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(x)
+            k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(x)
+            v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
         cos, sin = rotary
         q = apply_rotary(q.reshape(b, t, cfg.heads, e), cos, sin)
         k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
@@ -109,8 +120,12 @@ class SwiGLU(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         cfg = self.config
-        gate = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="gate_proj")(x)
-        up = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="up_proj")(x)
+        if cfg.fused_projections:
+            gate, up = jnp.split(Dense(2 * cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype,
+                                       name="gate_up_proj")(x), 2, axis=-1)
+        else:
+            gate = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="gate_proj")(x)
+            up = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="up_proj")(x)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="down_proj")(jax.nn.silu(gate) * up)
 
 
@@ -191,3 +206,26 @@ def to_layer_layout(llm_params: dict, scan_layers: bool) -> dict:
     else:
         rest.update(unrolled | stacked)
     return traverse_util.unflatten_dict(rest)
+
+
+# The fused serving projections and the trained ones they join, in output order.
+FUSED_PROJECTIONS = {("attn", "qkv_proj"): ("q_proj", "k_proj", "v_proj"),
+                     ("mlp", "gate_up_proj"): ("gate_proj", "up_proj")}
+
+
+def fuse_projections(llm_params: dict) -> dict:
+    """The `fused_projections` layout of a Llama tree (either layer layout): each layer's q/k/v
+    kernels joined along the output axis into `qkv_proj`, gate/up into `gate_up_proj`. Merge LoRA
+    first (`lora.merge_lora`): one adapter per fused product is not the model that was trained."""
+    flat = traverse_util.flatten_dict(llm_params)
+    adapters = ["/".join(k) for k in flat if k[-1] in LORA_LEAVES]
+    if adapters:
+        raise ValueError(f"fuse_projections: LoRA adapters present ({adapters[0]}, ...); merge them first")
+    fused = dict(flat)
+    for key in flat:
+        for (block, name), parts in FUSED_PROJECTIONS.items():
+            if key[-3:] == (block, parts[0], "kernel"):
+                layer = key[:-2]
+                fused[layer + (name, "kernel")] = jnp.concatenate(
+                    [fused.pop(layer + (part, "kernel")) for part in parts], axis=-1)
+    return traverse_util.unflatten_dict(fused)

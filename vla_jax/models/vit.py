@@ -10,7 +10,7 @@ second-to-last block (`feature_block`), before any final norm; later blocks are 
 whole checkpoints load) but under `jit` their unused computation is removed.
 
 FiLM (film.py) sits in every block between the attention and the MLP sub-blocks when a prompt
-condition is given.
+condition is given; serving computes every block's modulation in one product (`fused_film`).
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vla_jax.models.film import FiLM
+from vla_jax.models.film import FUSED_FILM, FiLM, FusedFiLM, modulate
 from vla_jax.models.lora import Dense, LoRAConfig
 
 
@@ -44,6 +44,9 @@ class ViTConfig:
     # the ViTs' 261-token forward, but its backward (needed whenever a gradient passes through the
     # ViT, as in LoRA/FiLM training) rejects that length (jax 0.11.2, H100): train with "xla" here.
     attention: str | None = None
+    # Every block's FiLM gamma and beta from one product (`film.FusedFiLM`, built from trained
+    # weights by `film.fuse_film`): the serving layout.
+    fused_film: bool = False
 
     def __post_init__(self):
         if self.image_size % self.patch:
@@ -83,7 +86,9 @@ class ViTBlock(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, condition: jax.Array | None) -> jax.Array:
+    def __call__(self, x: jax.Array, condition: jax.Array | None, modulation: jax.Array | None = None) -> jax.Array:
+        """`modulation` [B, 2, D]: this block's (gamma, beta) computed by the ViT (`fused_film`);
+        otherwise the block's own FiLM computes them from `condition`."""
         cfg = self.config
         b, t, d = x.shape
         h = layer_norm(x, cfg.norm_eps, "norm1")
@@ -95,7 +100,9 @@ class ViTBlock(nn.Module):
             h = LayerScale(name="ls1")(h)
         x = x + h
         if self.use_film:
-            x = FiLM(dtype=self.dtype, name="film")(x, condition)
+            gamma, beta = ((modulation[:, 0], modulation[:, 1]) if modulation is not None
+                           else FiLM(d, dtype=self.dtype, name="film")(condition))
+            x = modulate(x, gamma, beta)
         h = layer_norm(x, cfg.norm_eps, "norm2")
         h = Dense(cfg.mlp_dim, self.lora, dtype=self.dtype, name="fc1")(h)
         h = jax.nn.gelu(h, approximate=cfg.activation == "gelu_tanh")
@@ -137,8 +144,12 @@ class ViT(nn.Module):
         x = jnp.concatenate(prefix + [x], axis=1)
         feature_index = cfg.feature_block % cfg.depth
         features = None
+        modulations = None
+        if self.use_film and cfg.fused_film:
+            modulations = FusedFiLM(cfg.depth, cfg.width, self.dtype, name=FUSED_FILM)(condition)
         for i in range(cfg.depth):
-            x = ViTBlock(cfg, self.lora, self.use_film, self.dtype, name=f"blocks_{i}")(x, condition)
+            modulation = None if modulations is None else modulations[:, i]
+            x = ViTBlock(cfg, self.lora, self.use_film, self.dtype, name=f"blocks_{i}")(x, condition, modulation)
             if i == feature_index:
                 features = x
         return features[:, cfg.num_prefix_tokens:]
