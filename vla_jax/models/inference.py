@@ -6,10 +6,10 @@ A action dim.
 What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/PERFORMANCE.md):
 - LoRA is merged into the kernels once (`inference_params`), so a call runs the base matmuls only;
 - each LLM layer's q/k/v and gate/up kernels are joined once into one product each
-  (`llama.fuse_projections`): 3 fewer matrix products and argument buffers a layer;
-- each ViT's FiLM runs as one product for all its blocks (`film.fuse_film`), in the activation
-  dtype: at the `paper` size 2 instead of 102 small float32 products, each of which had first
-  converted its bfloat16 kernel to float32 on every call;
+  (`llama.fuse_projections`): 3 fewer matrix products and argument buffers a layer; and each
+  ViT's FiLM runs as one product for all its blocks (`film.fuse_film`), in the activation dtype
+  (2 instead of 102 small float32 products at the `paper` size). Together: 351 argument buffers
+  instead of 547, 22.28 ms against 22.71 ms at 2 images on an H100, same call;
 - the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
   stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
   against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
@@ -23,7 +23,7 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
   decode runs inside the same program, so one call returns the raw 23-D chunk with no further
   device round trip;
 - the tree's 0-/1-D leaves travel as one buffer per dtype (`vla_jax.models.packing`): the host
-  hands the call ~550 buffers instead of 1,220;
+  hands the call 547 buffers instead of 1,220 (351 with the fused layouts above);
 - on GPUs XLA's dot merger is off for this program (`GPU_COMPILER_OPTIONS`): with weights as
   arguments it joins projections that share an input by concatenating their kernels on every call.
 """
