@@ -6,8 +6,10 @@ Reads the perfetto trace that `bench_infer.py --profile DIR` writes (`jax.profil
 the compiled program on device-resident inputs). Kernels on the GPU are split into calls wherever
 the GPU sits idle longer than `--call-gap-us`; for each call it prints the span from the first
 kernel's start to the last one's end, the kernels' summed time, and the idle rest. Then the kernels
-are grouped by name (times per call, averaged over the calls) and by kind: cuBLAS matrix products
-(`nvjet`/`gemm`), cuDNN attention (`sdpa`/`fmha`), XLA fusions, and the rest.
+are grouped by name (times per call, averaged over the calls), by family (the name without XLA's
+numeric suffix, so the per-layer copies of one fusion, e.g. `loop_convert_fusion_12` and `_57`,
+add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`), cuDNN attention (`sdpa`/`fmha`),
+XLA fusions, and the rest.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import argparse
 import collections
 import gzip
 import json
+import re
 
 
 def gpu_kernels(trace: dict) -> list[dict]:
@@ -48,6 +51,11 @@ def kind(name: str) -> str:
     return "other"
 
 
+def family(name: str) -> str:
+    """XLA's kernel name without its numeric suffix: `loop_add_fusion_29` -> `loop_add_fusion`."""
+    return re.sub(r"_\d+$", "", name)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trace", help="a *.trace.json.gz from jax.profiler")
@@ -64,17 +72,23 @@ def main(argv=None) -> None:
         print(f"call {i}: {len(call)} kernels  span {span / 1e3:.2f} ms  busy {busy / 1e3:.2f} ms  "
               f"idle {(span - busy) / 1e3:.2f} ms")
     full = [c for c in calls if len(c) == max(len(c) for c in calls)]
-    by_name, by_kind, count = collections.Counter(), collections.Counter(), collections.Counter()
+    by_name, by_family, by_kind = collections.Counter(), collections.Counter(), collections.Counter()
+    count, family_count = collections.Counter(), collections.Counter()
     for call in full:
         for e in call:
             by_name[e["name"]] += e["dur"] / len(full)
+            by_family[family(e["name"])] += e["dur"] / len(full)
             by_kind[kind(e["name"])] += e["dur"] / len(full)
             count[e["name"]] += 1 / len(full)
+            family_count[family(e["name"])] += 1 / len(full)
     print(f"per call, averaged over the {len(full)} complete calls:")
     for name, us in by_kind.most_common():
         print(f"  {name:<24} {us / 1e3:7.2f} ms")
     for name, us in by_name.most_common(args.top):
         print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{count[name]:.0f}")
+    print("by family:")
+    for name, us in by_family.most_common(args.top):
+        print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{family_count[name]:.0f}")
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@ numbers they write are checked for the relations that must hold whatever the mac
 
 import gzip
 import json
+import re
 
 import jax
 import numpy as np
@@ -89,14 +90,18 @@ def test_trace_summary_splits_calls_at_idle_gaps_and_sums_kernel_time(tmp_path, 
     events = [{"ph": "M", "pid": 1, "name": "process_name", "args": {"name": "/device:GPU:0"}},
               {"ph": "M", "pid": 2, "name": "process_name", "args": {"name": "/host:CPU"}},
               {"ph": "X", "pid": 2, "tid": 1, "name": "host work", "ts": 0, "dur": 99999}]
-    for start in (0, 10_000):  # two calls of [gemm 100 us, 50 us idle, fusion 30 us], 9.8 ms apart
-        events += [kernel("nvjet_sm90_x", start, 100), kernel("loop_add_fusion", start + 150, 30)]
+    for start in (0, 10_000):  # two calls of [gemm 100 us, 50 us idle, 2 fusions 10 + 20 us], 9.8 ms apart
+        events += [kernel("nvjet_sm90_x", start, 100), kernel("loop_add_fusion_3", start + 150, 10),
+                   kernel("loop_add_fusion_17", start + 160, 20)]
     path = tmp_path / "t.trace.json.gz"
     with gzip.open(path, "wt") as handle:
         json.dump({"traceEvents": events}, handle)
     calls = trace_summary.split_calls(trace_summary.gpu_kernels(json.load(gzip.open(path))), gap_us=1500)
-    assert [len(c) for c in calls] == [2, 2]
+    assert [len(c) for c in calls] == [3, 3]
     trace_summary.main([str(path)])
     out = capsys.readouterr().out
     assert "span 0.18 ms  busy 0.13 ms  idle 0.05 ms" in out
     assert "matrix products" in out and "0.10 ms" in out and "0.03 ms" in out
+    # The two copies of one fusion add up under their family: 30 us, two kernels a call.
+    family = out.split("by family:")[1]
+    assert re.search(r"loop_add_fusion\s+0\.030 ms  x2", family), family
