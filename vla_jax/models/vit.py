@@ -22,7 +22,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-from vla_jax.models.film import FUSED_FILM, FiLM, FusedFiLM, modulate
+from vla_jax.models.film import FiLM, fused_modulations, modulate
 from vla_jax.models.lora import Dense, LoRAConfig
 
 
@@ -44,7 +44,7 @@ class ViTConfig:
     # the ViTs' 261-token forward, but its backward (needed whenever a gradient passes through the
     # ViT, as in LoRA/FiLM training) rejects that length (jax 0.11.2, H100): train with "xla" here.
     attention: str | None = None
-    # Every block's FiLM gamma and beta from one product (`film.FusedFiLM`, built from trained
+    # Every block's FiLM gamma and beta from one product (`film.fused_modulations`, built from trained
     # weights by `film.fuse_film`): the serving layout.
     fused_film: bool = False
 
@@ -146,7 +146,7 @@ class ViT(nn.Module):
         features = None
         modulations = None
         if self.use_film and cfg.fused_film:
-            modulations = FusedFiLM(cfg.depth, cfg.width, self.dtype, name=FUSED_FILM)(condition)
+            modulations = fused_modulations(condition, cfg.depth, cfg.width, self.dtype)
         for i in range(cfg.depth):
             modulation = None if modulations is None else modulations[:, i]
             x = ViTBlock(cfg, self.lora, self.use_film, self.dtype, name=f"blocks_{i}")(x, condition, modulation)
