@@ -67,7 +67,10 @@ def build_params(config: vla.VLAConfig, seed: int) -> tuple[dict, float]:
     return params, time.perf_counter() - start
 
 
-def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, rate_tflops: float) -> dict:
+def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, rate_tflops: float,
+          variant: str | None = None) -> dict:
+    """One image count's row; `variant` (a --variant name) labels the printout and skips the profile."""
+    label = f"{variant} " if variant else ""
     observation = synthetic_observation(config, num_images, args.prompt_length, seed=num_images)
     start = time.perf_counter()
     compiled = predict.lower(params, observation).compile()
@@ -86,14 +89,30 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
            "floor_s": floor_s, "ratio_to_floor": host["median_s"] / floor_s,
            "device_ratio_to_floor": device["median_s"] / floor_s,
            "tflops_per_s": count / host["median_s"] / 1e12}
-    print(f"infer images={num_images}  predict {1e3 * host['median_s']:.2f} ms  device {1e3 * device['median_s']:.2f} ms  "
+    print(f"infer {label}images={num_images}  predict {1e3 * host['median_s']:.2f} ms  device {1e3 * device['median_s']:.2f} ms  "
           f"floor {1e3 * floor_s:.2f} ms  ratio {row['ratio_to_floor']:.2f}  compile {compile_s:.0f} s")
-    if args.profile and num_images == args.profile_images:
+    if args.profile and num_images == args.profile_images and variant is None:
         jax.profiler.start_trace(args.profile, create_perfetto_trace=True)
         for _ in range(3):
             jax.block_until_ready(compiled(params, on_device))
         jax.profiler.stop_trace()
     return row
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """'name=key:value,key:value' -> (name, {key: value}); values true/false/ints/floats typed."""
+    name, _, spec = text.partition("=")
+    if not name or not spec:
+        raise ValueError(f"--variant {text!r}: expected NAME=KEY:VALUE[,KEY:VALUE]")
+    options = {}
+    for item in spec.split(","):
+        key, sep, value = item.partition(":")
+        if not sep:
+            raise ValueError(f"--variant {text!r}: option {item!r} is not KEY:VALUE")
+        lowered = value.lower()
+        options[key] = (lowered == "true" if lowered in ("true", "false")
+                        else int(value) if value.lstrip("-").isdigit() else value)
+    return name, options
 
 
 def main(argv=None) -> dict:
@@ -109,6 +128,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--profile", default=None, help="directory for a jax.profiler trace of 3 calls")
     parser.add_argument("--profile-images", type=int, default=2)
     parser.add_argument("--compile-cache", default=None, help="directory of JAX's persistent compilation cache")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME=KEY:VALUE[,KEY:VALUE]",
+                        help="also time the program compiled with these XLA options (repeatable), e.g. "
+                             "concurrent=xla_gpu_graph_enable_concurrent_region:true")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
@@ -138,6 +160,15 @@ def main(argv=None) -> dict:
             config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank, attention="xla")
             predict = inference.make_predict(config, synthetic_codec(config.action_dim))
             record["results"].append(bench(config, params, predict, n, args, rate))
+    for name, options in map(parse_variant, args.variant):
+        for n in args.images:
+            try:
+                row = bench(config, params, inference.make_predict(config, synthetic_codec(config.action_dim), options),
+                            n, args, rate, variant=name)
+            except Exception as error:  # an option this XLA does not know, or a compile failure
+                row = {"images": n, "error": str(error)[:500]}
+                print(f"infer variant {name} failed: {str(error).splitlines()[0][:200]}")
+            record["results"].append({"variant": name, "compiler_options": options, **row})
     record["peak_memory_bytes"] = jax_peak_memory_bytes()
     write_json(args.out, record)
     return record

@@ -9,7 +9,7 @@ import jax
 import numpy as np
 import pytest
 
-from benchmarks import bench_infer, bench_peer_torch, bench_train, harness, trace_summary
+from benchmarks import bench_infer, bench_levers, bench_peer_torch, bench_train, harness, trace_summary
 from vla_jax.models import flops, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
@@ -35,14 +35,36 @@ def test_random_params_have_the_shapes_and_dtypes_asked_for_and_are_not_zero():
 
 def test_bench_infer_tiny(tmp_path):
     out = tmp_path / "infer.json"
-    bench_infer.main(["--size", "tiny", "--images", "1", "--warmup", "1", "--iters", "2", "--out", str(out)])
+    bench_infer.main(["--size", "tiny", "--images", "1", "--warmup", "1", "--iters", "2", "--out", str(out),
+                      "--variant", "exact=xla_cpu_enable_fast_math:false"])
     record = json.loads(out.read_text())
-    (row,) = record["results"]
+    row, variant = record["results"]
+    assert variant["variant"] == "exact" and variant["compiler_options"] == {"xla_cpu_enable_fast_math": False}
+    assert variant["output_shape"] == row["output_shape"] and variant["flops"] == row["flops"]
     assert row["output_shape"] == [1, 4, 23] and row["output_finite"]
     assert row["flops"] == flops.count_flops(get_config("tiny"), batch_size=1, num_images=1, prompt_length=32,
                                              lora=False, hand_head=False).forward
     assert row["ratio_to_floor"] == pytest.approx(row["predict"]["median_s"] / row["floor_s"])
     assert record["matmul_tflops"] > 0
+
+
+def test_parse_variant_types_values_and_rejects_malformed_specs():
+    assert bench_infer.parse_variant("a=x:true,y:false,z:3,w:fast") == ("a", {"x": True, "y": False, "z": 3, "w": "fast"})
+    for bad in ("a", "=x:1", "a=x"):
+        with pytest.raises(ValueError, match="--variant"):
+            bench_infer.parse_variant(bad)
+
+
+def test_bench_levers_tiny(tmp_path):
+    out = tmp_path / "levers.json"
+    bench_levers.main(["--iters", "2", "--depth", "3", "--argument-counts", "1", "8", "--out", str(out)])
+    record = json.loads(out.read_text())
+    attention = record["attention"]["variants"]
+    # The split computes the VLA mask: the same keys per query, only the masked ones left out.
+    assert attention["split"]["max_abs_diff_to_vla_mask"] < 1e-2  # bf16 outputs
+    assert all(row["per_call_us"] > 0 for row in attention.values())
+    assert set(record["arguments"]["us_per_call"]) == {"1", "8"}
+    assert all(row["max_abs_diff_to_separate"] == 0.0 for row in record["stacked"]["variants"].values())
 
 
 def test_bench_train_tiny(tmp_path):

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
-from vla_jax.models import film, llama, lora, proprio, sizes, vla
+from vla_jax.models import film, llama, lora, proprio, sizes, vit, vla
 from vla_jax.models.llama import Llama
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
@@ -104,6 +104,23 @@ def test_fused_film_equals_per_block_film(params):
     plain = traverse_util.unflatten_dict({k: v for k, v in traverse_util.flatten_dict(trained["dino"]).items()
                                           if "film" not in k})
     assert film.fuse_film(plain) is plain
+
+
+def test_patch_embedding_product_equals_the_strided_convolution():
+    """PatchEmbed (one product over flattened patches) == a stride-p VALID convolution with the same
+    [p, p, 3, D] kernel, nn.Conv's layout (so checkpoints map unchanged)."""
+    rng = np.random.default_rng(0)
+    pixels = jnp.asarray(rng.normal(size=(2, 12, 12, 3)), jnp.float32)
+    embed = vit.PatchEmbed(width=5, patch=4, dtype=jnp.float32)
+    variables = embed.init(jax.random.key(0), pixels)
+    kernel = jnp.asarray(rng.normal(size=(4, 4, 3, 5)), jnp.float32)
+    bias = jnp.asarray(rng.normal(size=(5,)), jnp.float32)
+    assert variables["params"]["kernel"].shape == kernel.shape and variables["params"]["bias"].shape == bias.shape
+    out = embed.apply({"params": {"kernel": kernel, "bias": bias}}, pixels)
+    conv = jax.lax.conv_general_dilated(pixels, kernel, (4, 4), "VALID", dimension_numbers=("NHWC", "HWIO", "NHWC"),
+                                        precision=jax.lax.Precision.HIGHEST) + bias
+    assert out.shape == (2, 9, 5)
+    np.testing.assert_allclose(out, conv.reshape(2, 9, 5), rtol=1e-5, atol=1e-5)
 
 
 def test_film_at_init_equals_no_film(params):

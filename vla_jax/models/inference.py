@@ -31,7 +31,7 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Mapping
+from typing import Any, Callable, Mapping
 
 import jax
 import jax.numpy as jnp
@@ -81,8 +81,12 @@ def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
     return images.astype(jnp.float32) * (1.0 / (255.0 * std)) - mean / std
 
 
-def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[PackedTree, Mapping[str, jax.Array]], jax.Array]:
+def make_predict(config: vla.VLAConfig, codec: ActionCodec, compiler_options: Mapping[str, Any] | None = None,
+                 ) -> Callable[[PackedTree, Mapping[str, jax.Array]], jax.Array]:
     """jit(predict)(params, observation) -> float32 [B, K, 23] raw actions.
+
+    `compiler_options`: XLA debug options for this program on top of `GPU_COMPILER_OPTIONS` (GPU)
+    or instead of none (other backends), e.g. {"xla_gpu_graph_enable_concurrent_region": True}.
 
     observation: "images" uint8 [B, N, R, R, 3] (already at the model's resolution R, cameras in
     the model's order), "tokens" int32 [B, L] and "token_mask" bool [B, L] (the tokenised prompt),
@@ -108,4 +112,5 @@ def make_predict(config: vla.VLAConfig, codec: ActionCodec) -> Callable[[PackedT
         state = observation["proprio"][:, -1].astype(jnp.float32)
         return codec.decode(outputs["actions"], state)
 
-    return jax.jit(predict, compiler_options=GPU_COMPILER_OPTIONS if jax.default_backend() == "gpu" else None)
+    options = {**(GPU_COMPILER_OPTIONS if jax.default_backend() == "gpu" else {}), **(compiler_options or {})}
+    return jax.jit(predict, compiler_options=options or None)

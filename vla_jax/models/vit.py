@@ -72,6 +72,29 @@ def layer_norm(x: jax.Array, eps: float, name: str) -> jax.Array:
     return nn.LayerNorm(epsilon=eps, dtype=jnp.float32, name=name)(x.astype(jnp.float32)).astype(x.dtype)
 
 
+class PatchEmbed(nn.Module):
+    """Non-overlapping p x p patches -> width: a stride-p convolution (nn.Conv's parameters, kernel
+    [p, p, 3, D] and bias [D], so checkpoints map unchanged) computed as one matrix product over
+    the flattened patches. On a GPU a convolution runs through cuDNN outside XLA's CUDA graphs and
+    splits the ViT's program in two there; the product keeps the whole forward in one graph."""
+
+    width: int
+    patch: int
+    dtype: Any
+
+    @nn.compact
+    def __call__(self, pixels: jax.Array) -> jax.Array:
+        """[B, R, R, 3] -> [B, (R/p)^2, D]."""
+        p, d = self.patch, self.width
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (p, p, 3, d), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (d,), jnp.float32)
+        b, r = pixels.shape[0], pixels.shape[1]
+        g = r // p
+        patches = pixels.reshape(b, g, p, g, p, 3).transpose(0, 1, 3, 2, 4, 5).reshape(b, g * g, p * p * 3)
+        out = jnp.dot(patches.astype(self.dtype), kernel.reshape(p * p * 3, d).astype(self.dtype))
+        return out + bias.astype(self.dtype)
+
+
 class LayerScale(nn.Module):
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -127,11 +150,9 @@ class ViT(nn.Module):
             raise ValueError(f"ViT: pixels of shape {pixels.shape}, expected [B, {cfg.image_size}, {cfg.image_size}, 3]")
         if self.use_film and condition is None:
             raise ValueError("ViT: use_film is on but no prompt condition was given")
-        # A convolution, not a LoRA Dense: PEFT's "all-linear" adapters leave the patch embedding alone.
-        x = nn.Conv(cfg.width, (cfg.patch, cfg.patch), strides=(cfg.patch, cfg.patch), padding="VALID",
-                    dtype=self.dtype, name="patch_embed")(pixels.astype(self.dtype))
+        # Not a LoRA Dense: PEFT's "all-linear" adapters leave the patch embedding (a Conv2d) alone.
+        x = PatchEmbed(cfg.width, cfg.patch, self.dtype, name="patch_embed")(pixels)
         b = x.shape[0]
-        x = x.reshape(b, cfg.num_patches, cfg.width)
         pos = self.param("pos_embed", nn.initializers.normal(0.02), (1, cfg.num_patches, cfg.width), jnp.float32)
         x = x + pos.astype(self.dtype)
         prefix = []

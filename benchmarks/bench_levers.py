@@ -1,0 +1,133 @@
+"""Micro-measurements behind the inference path's layout choices, each on its own small program.
+
+    python benchmarks/bench_levers.py --out levers.json
+
+- `attention`: the LLM's attention at the VLA's 2-image shape (batch 1, 695 tokens, 32 heads of
+  128, bf16), `depth` calls chained in one program, per call: the VLA's boolean mask (prefix causal,
+  action block bidirectional), plain causal, no mask, and the same mask computed as two calls (the
+  prefix causal over itself; the action queries over every key) whose outputs are joined.
+- `arguments`: host dispatch of one compiled call against the number of argument buffers it takes
+  (a program that adds 1 to its first argument), so a per-buffer cost can be read off.
+- `stacked`: `depth` chained [T, D] x [D, D] products with each kernel its own argument, against
+  the same kernels as one stacked [depth, D, D] argument sliced inside the program (a copy per
+  slice would show as time).
+Shapes shrink on the CPU so the script runs in the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from benchmarks.harness import environment, jax_device_info, time_calls, write_json
+
+
+def attention_variants(t: int, actions: int, heads: int, head_dim: int, implementation: str | None):
+    """name -> f(q, k, v) -> [1, t, heads, head_dim]; every variant but 'causal'/'none' is the VLA mask."""
+    prefix = t - actions
+    index = np.arange(t)
+    mask = jnp.asarray((index[None, :] <= index[:, None]) | (index >= prefix)[:, None])[None, None]
+
+    def attend(q, k, v, **kw):
+        return jax.nn.dot_product_attention(q, k, v, implementation=implementation, **kw)
+
+    return {
+        "vla_mask": lambda q, k, v: attend(q, k, v, mask=mask),
+        "causal": lambda q, k, v: attend(q, k, v, is_causal=True),
+        "none": lambda q, k, v: attend(q, k, v),
+        "split": lambda q, k, v: jnp.concatenate(
+            [attend(q[:, :prefix], k[:, :prefix], v[:, :prefix], is_causal=True), attend(q[:, prefix:], k, v)], axis=1),
+    }
+
+
+def bench_attention(args, on_cpu: bool) -> dict:
+    t, actions, heads, e = (64, 16, 4, 32) if on_cpu else (args.tokens, args.action_tokens, 32, 128)
+    implementation = None if on_cpu else "cudnn"
+    keys = jax.random.split(jax.random.key(0), 3)
+    q, k, v = (jax.random.normal(key, (1, t, heads, e), jnp.bfloat16) for key in keys)
+    variants = attention_variants(t, actions, heads, e, implementation)
+    reference = None
+    rows = {}
+    for name, fn in variants.items():
+        def chained(q, k, v, fn=fn):
+            for _ in range(args.depth):
+                q = fn(q, k, v)
+            return q
+        compiled = jax.jit(chained).lower(q, k, v).compile()
+        timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
+        out = np.asarray(compiled(q, k, v), np.float32)
+        if name == "vla_mask":
+            reference = out
+        error = None if name in ("causal", "none") else float(np.max(np.abs(out - reference)))
+        rows[name] = {"per_call_us": 1e6 * timing["median_s"] / args.depth, "max_abs_diff_to_vla_mask": error}
+        print(f"attention {name:9s} {rows[name]['per_call_us']:8.1f} us/call  diff {error}")
+    return {"tokens": t, "action_tokens": actions, "heads": heads, "head_dim": e, "depth": args.depth,
+            "implementation": implementation, "variants": rows}
+
+
+def bench_arguments(args) -> dict:
+    rows = {}
+    for n in args.argument_counts:
+        buffers = [jnp.full((16,), i, jnp.float32) for i in range(n)]
+        compiled = jax.jit(lambda *xs: xs[0] + 1).lower(*buffers).compile()
+        timing = time_calls(lambda: compiled(*buffers), jax.block_until_ready, warmup=10, iters=args.iters * 4,
+                            desc=f"{n} args")
+        rows[n] = 1e6 * timing["median_s"]
+        print(f"arguments {n:5d}  {rows[n]:8.1f} us/call")
+    counts = sorted(rows)
+    slope = (rows[counts[-1]] - rows[counts[0]]) / (counts[-1] - counts[0])
+    print(f"arguments: {slope:.2f} us per extra buffer")
+    return {"us_per_call": rows, "us_per_buffer": slope}
+
+
+def bench_stacked(args, on_cpu: bool) -> dict:
+    t, d = (64, 128) if on_cpu else (args.tokens, 4096)
+    keys = jax.random.split(jax.random.key(1), args.depth + 1)
+    kernels = [jax.random.normal(key, (d, d), jnp.bfloat16) * (d ** -0.5) for key in keys[1:]]
+    stacked = jnp.stack(kernels)
+    x = jax.random.normal(keys[0], (t, d), jnp.bfloat16)
+
+    def chain(x, ws):
+        for i in range(args.depth):
+            x = x @ ws[i]
+        return x
+
+    rows, outputs = {}, {}
+    for name, operand, options in (("separate", kernels, None), ("stacked", stacked, None),
+                                   ("stacked+dynamic_slice_fusion", stacked,
+                                    None if on_cpu else {"xla_gpu_enable_dynamic_slice_fusion": True})):
+        compiled = jax.jit(chain, compiler_options=options).lower(x, operand).compile()
+        timing = time_calls(lambda: compiled(x, operand), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
+        outputs[name] = np.asarray(compiled(x, operand), np.float32)
+        rows[name] = {"ms": 1e3 * timing["median_s"],
+                      "max_abs_diff_to_separate": float(np.max(np.abs(outputs[name] - outputs["separate"])))}
+        print(f"stacked {name:30s} {rows[name]['ms']:8.3f} ms")
+    return {"tokens": t, "width": d, "depth": args.depth, "variants": rows}
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tokens", type=int, default=695, help="the LLM sequence at 2 images and a 32-token prompt")
+    parser.add_argument("--action-tokens", type=int, default=160)
+    parser.add_argument("--depth", type=int, default=32)
+    parser.add_argument("--iters", type=int, default=50)
+    parser.add_argument("--argument-counts", type=int, nargs="*", default=[1, 64, 256, 512, 1024])
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args(argv)
+    on_cpu = jax.default_backend() == "cpu"
+    start = time.perf_counter()
+    record = environment({"benchmark": "levers", **jax_device_info()})
+    record["attention"] = bench_attention(args, on_cpu)
+    record["arguments"] = bench_arguments(args)
+    record["stacked"] = bench_stacked(args, on_cpu)
+    record["seconds"] = time.perf_counter() - start
+    write_json(args.out, record)
+    return record
+
+
+if __name__ == "__main__":
+    main()
