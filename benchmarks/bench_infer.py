@@ -6,8 +6,10 @@ For each image count: random bf16 weights (LoRA merged), a uint8 observation on 
 `vla_jax.models.inference.make_predict`'s compiled program (pixel normalisation, SigLIP, DINOv2,
 projector, LLaMA, action head, codec decode); the timed call goes from host numpy to a host numpy
 [1, K, 23] chunk. Also timed: the same program on inputs already on the device ("device"), which
-separates the transfers from the model. The floor is the call's matmul FLOPs (vla_jax.models.flops)
-over the card's bf16 matmul rate measured in the same run.
+separates the transfers from the model. The floor is the call's matmul FLOPs (vla_jax.models.flops,
+counted on the serving config the call runs) over the card's bf16 matmul rate measured in the same
+run (bf16 outputs, as the model's products; the float32-output rate of earlier sessions is
+recorded beside it).
 """
 
 from __future__ import annotations
@@ -81,8 +83,8 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     device = time_calls(lambda: compiled(params, on_device), jax.block_until_ready,
                         warmup=args.warmup, iters=args.iters, desc=f"device {num_images} img")
     out = np.asarray(compiled(params, observation))
-    count = flops.count_flops(config, batch_size=1, num_images=num_images, prompt_length=args.prompt_length,
-                              lora=False, hand_head=False).forward
+    count = flops.count_flops(inference.inference_config(config), batch_size=1, num_images=num_images,
+                              prompt_length=args.prompt_length, lora=False, hand_head=False).forward
     floor_s = count / (rate_tflops * 1e12)
     row = {"images": num_images, "batch": 1, "compile_s": compile_s, "predict": host, "device": device,
            "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "flops": count,
@@ -139,13 +141,16 @@ def main(argv=None) -> dict:
     config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank,
                           attention=args.attention)
     rate = measured_matmul_tflops()
-    print(f"bf16 matmul rate {rate:.0f} TFLOP/s")
+    rate_float32_output = measured_matmul_tflops(float32_output=True)
+    print(f"bf16 matmul rate {rate:.0f} TFLOP/s ({rate_float32_output:.0f} with float32 outputs, "
+          f"the fifth session's measurement)")
     params, build_s = build_params(config, seed=0)
     print(f"parameters built in {build_s:.1f} s: {len(jax.tree.leaves(params))} buffers")
     predict = inference.make_predict(config, synthetic_codec(config.action_dim))
     record = environment({"benchmark": "infer", "size": args.size, "prompt_length": args.prompt_length,
                           "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
-                          "matmul_tflops": rate, "param_build_s": build_s,
+                          "matmul_tflops": rate, "matmul_tflops_float32_output": rate_float32_output,
+                          "param_build_s": build_s,
                           "params": int(sum(x.size for x in jax.tree.leaves(params))),
                           "argument_buffers": len(jax.tree.leaves(params))})
     record["results"] = []

@@ -116,10 +116,13 @@ def _normal_program(shape: tuple, dtype: str, scale: float):
     return jax.jit(lambda key: (scale * jax.random.normal(key, shape, jnp.float32)).astype(dtype))
 
 
-def measured_matmul_tflops(size: int = 8192, batch: int = 8, iters: int = 20) -> float:
+def measured_matmul_tflops(size: int = 8192, batch: int = 8, iters: int = 20, float32_output: bool = False) -> float:
     """The card's bf16 matrix-product rate through JAX (float32 accumulation), on random data.
 
-    `batch` products per call, so launch and synchronisation overheads vanish from the rate.
+    `batch` products per call, so launch and synchronisation overheads vanish from the rate. The
+    products write bfloat16, as the model's do. `float32_output` is the measurement used through
+    the fifth session: float32 products cast to bfloat16 afterwards, whose extra writes and cast
+    held the rate at ~620-640 TFLOP/s on an H100 where the model's own products ran at ~710.
     """
     import jax
     import jax.numpy as jnp
@@ -129,6 +132,10 @@ def measured_matmul_tflops(size: int = 8192, batch: int = 8, iters: int = 20) ->
     ka, kb = jax.random.split(jax.random.key(0))
     a = jax.random.normal(ka, (batch, size, size), jnp.bfloat16)
     b = jax.random.normal(kb, (size, size), jnp.bfloat16)
-    product = jax.jit(lambda x, y: jnp.einsum("bij,jk->bik", x, y, preferred_element_type=jnp.float32).astype(jnp.bfloat16))
+    if float32_output:
+        product = jax.jit(lambda x, y: jnp.einsum("bij,jk->bik", x, y, preferred_element_type=jnp.float32
+                                                  ).astype(jnp.bfloat16))
+    else:
+        product = jax.jit(lambda x, y: jnp.einsum("bij,jk->bik", x, y))
     timing = time_calls(lambda: product(a, b), jax.block_until_ready, warmup=3, iters=iters, desc="matmul")
     return 2 * batch * size ** 3 / timing["median_s"] / 1e12

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_infer, bench_levers, bench_peer_torch, bench_train, harness, trace_summary
-from vla_jax.models import flops, vla
+from vla_jax.models import flops, inference, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 
@@ -42,7 +42,7 @@ def test_bench_infer_tiny(tmp_path):
     assert variant["variant"] == "exact" and variant["compiler_options"] == {"xla_cpu_enable_fast_math": False}
     assert variant["output_shape"] == row["output_shape"] and variant["flops"] == row["flops"]
     assert row["output_shape"] == [1, 4, 23] and row["output_finite"]
-    assert row["flops"] == flops.count_flops(get_config("tiny"), batch_size=1, num_images=1, prompt_length=32,
+    assert row["flops"] == flops.count_flops(inference.inference_config(get_config("tiny")), batch_size=1, num_images=1, prompt_length=32,
                                              lora=False, hand_head=False).forward
     assert row["ratio_to_floor"] == pytest.approx(row["predict"]["median_s"] / row["floor_s"])
     assert record["matmul_tflops"] > 0

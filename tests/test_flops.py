@@ -1,5 +1,7 @@
 """The analytic FLOP counter against hand counts and against the model's own parameter tree."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -112,6 +114,19 @@ def test_merged_lora_removes_only_the_adapter_products():
     adapters = sum(op.forward for op in with_lora if "/lora_" in op.name)
     assert adapters > 0
     assert flops.count_flops(config, lora=False, **kwargs).forward == flops.count_flops(config, lora=True, **kwargs).forward - adapters
+
+
+def test_last_layer_on_the_action_block_counts_only_its_rows():
+    """Under last_layer_queries the last layer's attention, o_proj and MLP count tq rows, not T."""
+    config = get_config("tiny")
+    llm = config.llm
+    kwargs = dict(batch_size=2, num_images=2, prompt_length=5, lora=False, hand_head=False)
+    tq = config.num_action_tokens
+    serving = dataclasses.replace(config, llm=dataclasses.replace(llm, last_layer_queries=tq))
+    t, e = config.sequence_length(2, 5), llm.head_dim
+    per_row = 2 * (llm.width * llm.width + 3 * llm.width * llm.mlp_dim) + 2 * 2 * llm.heads * e * t
+    saved = 2 * (t - tq) * per_row  # batch 2
+    assert flops.count_flops(config, **kwargs).forward - flops.count_flops(serving, **kwargs).forward == saved
 
 
 def test_paper_size_is_about_seven_billion_parameters_of_work():

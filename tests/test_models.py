@@ -106,6 +106,42 @@ def test_fused_film_equals_per_block_film(params):
     assert film.fuse_film(plain) is plain
 
 
+def test_last_layer_on_the_action_block_only_computes_the_same_actions(params):
+    """llm.last_layer_queries = the action block: the last layer's attention, o_proj and MLP run on
+    those tokens only and the actions are unchanged (prompt padding in the batch); the hand head,
+    which reads the camera tokens' last states, is refused; scanned layers are refused."""
+    batch = random_batch(TINY)
+    trained = randomise(params, lambda k: k[-1] == "lora_b", scale=0.05)
+    config = dataclasses.replace(TINY, llm=dataclasses.replace(TINY.llm, last_layer_queries=TINY.num_action_tokens))
+    outputs, aux = _apply(trained, batch, config, False)
+    assert aux["llm/hidden"].shape == (2, TINY.num_action_tokens, TINY.llm.width)
+    np.testing.assert_allclose(np.asarray(outputs["actions"]), actions(trained, batch), atol=1e-5, rtol=1e-5)
+    with pytest.raises(ValueError, match="hand head"):
+        _apply(trained, batch, config, True)
+    with pytest.raises(ValueError, match="serving layout"):
+        dataclasses.replace(TINY.llm, last_layer_queries=4, scan_layers=True)
+
+
+def test_zero_widened_vit_mlp_computes_the_same_features(params):
+    """pad_mlp widens every block's fc1 (columns, bias) and fc2 (rows) with zeros to mlp_dim: the
+    actions are unchanged (GELU(0) = 0, for SigLIP's tanh form and DINOv2's exact one)."""
+    batch = random_batch(TINY)
+    trained = randomise(lora.merge_lora(params, TINY.lora), lambda k: k[-2:-1] in (("fc1",), ("fc2",)), scale=0.3)
+    widths = {name: getattr(TINY, name).mlp_dim + 24 for name in ("siglip", "dino")}
+    padded = {**trained, **{name: vit.pad_mlp(trained[name], w) for name, w in widths.items()}}
+    block = padded["siglip"]["blocks_0"]
+    assert block["fc1"]["kernel"].shape[1] == block["fc1"]["bias"].shape[0] == block["fc2"]["kernel"].shape[0] == widths["siglip"]
+    assert not np.any(block["fc1"]["bias"][-24:]) and not np.any(block["fc2"]["kernel"][-24:])
+    np.testing.assert_array_equal(block["fc2"]["bias"], trained["siglip"]["blocks_0"]["fc2"]["bias"])
+    config = dataclasses.replace(TINY, **{name: dataclasses.replace(getattr(TINY, name), mlp_dim=w) for name, w in widths.items()})
+    np.testing.assert_allclose(actions(padded, batch, config), actions(trained, batch), atol=1e-5, rtol=1e-5)
+    assert (vit.padded_mlp_dim(4304), vit.padded_mlp_dim(4096), vit.padded_mlp_dim(128)) == (4352, 4096, 128)
+    with pytest.raises(ValueError, match="merge them first"):
+        vit.pad_mlp(params["siglip"], widths["siglip"])
+    with pytest.raises(ValueError, match="more than mlp_dim"):
+        vit.pad_mlp(trained["siglip"], TINY.siglip.mlp_dim - 1)
+
+
 def test_patch_embedding_product_equals_the_strided_convolution():
     """PatchEmbed (one product over flattened patches) == a stride-p VALID convolution with the same
     [p, p, 3, D] kernel, nn.Conv's layout (so checkpoints map unchanged)."""

@@ -10,6 +10,8 @@ The count follows vla.py exactly:
 - attention is counted over the full T x T score matrix, which is what a kernel executes for
   the VLA's prefix-causal + bidirectional-action mask (a causal-skipping kernel could do less);
 - the LLM's LM head is not run by the VLA and is not counted;
+- a serving config (`inference.inference_config`) is counted as it runs: the last LLM layer on
+  the action block only (`last_layer_queries`) and the ViT MLPs at their zero-widened width;
 - LoRA adds the two thin products `x @ a` and `(x a) @ b` per adapted linear layer unless the
   adapters are merged (inference), in which case they cost nothing per call.
 
@@ -125,15 +127,18 @@ def matmuls(config: VLAConfig, *, batch_size: int, num_images: int, prompt_lengt
     rows, e = b * t, llm.head_dim
     for i in range(llm.depth):
         name = f"llm/layers_{i}"
+        # Under `last_layer_queries` the last layer attends from, and runs o_proj and the MLP on,
+        # its last tq tokens only; its q/k/v products still span every token.
+        tq = llm.last_layer_queries if i == llm.depth - 1 and llm.last_layer_queries else t
         ops += _linear(f"{name}/q_proj", rows, llm.width, llm.heads * e, lora_rank=rank)
         ops += _linear(f"{name}/k_proj", rows, llm.width, llm.kv_heads * e, lora_rank=rank)
         ops += _linear(f"{name}/v_proj", rows, llm.width, llm.kv_heads * e, lora_rank=rank)
-        ops += [Matmul(f"{name}/scores", t, e, t, count=b * llm.heads, weight="activation"),
-                Matmul(f"{name}/values", t, t, e, count=b * llm.heads, weight="activation")]
-        ops += _linear(f"{name}/o_proj", rows, llm.heads * e, llm.width, lora_rank=rank)
-        ops += _linear(f"{name}/gate_proj", rows, llm.width, llm.mlp_dim, lora_rank=rank)
-        ops += _linear(f"{name}/up_proj", rows, llm.width, llm.mlp_dim, lora_rank=rank)
-        ops += _linear(f"{name}/down_proj", rows, llm.mlp_dim, llm.width, lora_rank=rank)
+        ops += [Matmul(f"{name}/scores", tq, e, t, count=b * llm.heads, weight="activation"),
+                Matmul(f"{name}/values", tq, t, e, count=b * llm.heads, weight="activation")]
+        ops += _linear(f"{name}/o_proj", b * tq, llm.heads * e, llm.width, lora_rank=rank)
+        ops += _linear(f"{name}/gate_proj", b * tq, llm.width, llm.mlp_dim, lora_rank=rank)
+        ops += _linear(f"{name}/up_proj", b * tq, llm.width, llm.mlp_dim, lora_rank=rank)
+        ops += _linear(f"{name}/down_proj", b * tq, llm.mlp_dim, llm.width, lora_rank=rank)
 
     w = config.head_hidden
     ops += _mlp_resnet("action_head", b * config.chunk, config.action_dim * llm.width, w, config.action_dim)

@@ -45,33 +45,40 @@ from vla_jax.models.film import fuse_film
 from vla_jax.models.llama import fuse_projections, to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
+from vla_jax.models.vit import pad_mlp, padded_mlp_dim
 
 # Threshold 0 MB: merge no dots. At the `paper` size on an H100 the merger's per-layer kernel
 # concatenation cost 1.41 ms of a 27.4 ms call (docs/PERFORMANCE.md).
-GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0}
+# cuDNN's LayerNorm kernels for the ViTs' norms (one kernel each instead of XLA's reduction and
+# normalisation pair): 22.07 against 22.40 ms at 2 images on an H100, same process.
+GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0, "xla_gpu_enable_cudnn_layer_norm": True}
 
 
 def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     """The model config `predict` runs: unrolled LLM layers with fused q/k/v and gate/up products,
-    no rematerialisation, each ViT's FiLM in one product, and the ViTs on the LLM's attention
+    no rematerialisation, the last layer computed for the action block only (nothing reads the
+    other tokens' last states when the hand head is off), each ViT's FiLM in one product, its MLP
+    widened to a multiple of `vit.MLP_MULTIPLE`, and the ViTs on the LLM's attention
     implementation (the `paper` preset trains them on XLA's only because cuDNN's flash backward
     rejects their 261 tokens; the forward takes them)."""
     vit = {"attention": config.llm.attention, "fused_film": True}
-    llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True)
-    return dataclasses.replace(config, llm=llm,
-                               siglip=dataclasses.replace(config.siglip, **vit),
-                               dino=dataclasses.replace(config.dino, **vit))
+    llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True,
+                              last_layer_queries=config.num_action_tokens)
+    return dataclasses.replace(config, llm=llm, **{
+        name: dataclasses.replace(getattr(config, name), mlp_dim=padded_mlp_dim(getattr(config, name).mlp_dim), **vit)
+        for name in ("siglip", "dino")})
 
 
 def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
     """The tree `predict` runs on: LoRA merged, no hand head, every floating leaf in the config's
-    activation dtype, unrolled LLM layers with fused projections, fused FiLM, vectors packed.
-    `params` in `config`'s layout."""
+    activation dtype, unrolled LLM layers with fused projections, fused FiLM, zero-widened ViT
+    MLPs, vectors packed. `params` in `config`'s layout."""
     dtype = jnp.dtype(config.dtype)
     merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
     merged = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
     merged["llm"] = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
-    merged["siglip"], merged["dino"] = fuse_film(merged["siglip"]), fuse_film(merged["dino"])
+    for name in ("siglip", "dino"):
+        merged[name] = pad_mlp(fuse_film(merged[name]), padded_mlp_dim(getattr(config, name).mlp_dim))
     return pack(merged)
 
 

@@ -44,6 +44,10 @@ class LlamaConfig:
     # (`fuse_projections` builds it from trained weights). Training keeps them apart, so each
     # projection carries its own LoRA adapter as PEFT's do.
     fused_projections: bool = False
+    # The last layer's queries (and so its attention output and MLP) for only the last N tokens,
+    # and the decoder's output [B, N, D]: the serving layout when only the VLA's action block is
+    # read (the other tokens' last-layer states feed nothing). None: every token.
+    last_layer_queries: int | None = None
 
     def __post_init__(self):
         if self.width % self.heads or self.heads % self.kv_heads:
@@ -51,6 +55,10 @@ class LlamaConfig:
                              "must satisfy width % heads == 0 and heads % kv_heads == 0")
         if self.attention not in (None, "xla", "cudnn"):
             raise ValueError(f"LlamaConfig: attention {self.attention!r} must be None, 'xla' or 'cudnn'")
+        if self.last_layer_queries is not None and (self.scan_layers or self.remat_policy is not None
+                                                    or self.last_layer_queries < 1):
+            raise ValueError(f"LlamaConfig: last_layer_queries {self.last_layer_queries} is a serving layout: it needs "
+                             "unrolled layers (scan_layers=False), no remat_policy and a positive count")
         if self.remat_policy is not None and not hasattr(jax.checkpoint_policies, self.remat_policy):
             raise ValueError(f"LlamaConfig: remat_policy {self.remat_policy!r} is not in jax.checkpoint_policies")
 
@@ -91,7 +99,10 @@ class Attention(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array,
+                 queries: int | None = None) -> jax.Array:
+        """[B, T, D] -> [B, T, D], or [B, queries, D]: the last `queries` tokens' outputs only
+        (keys and values still span every token)."""
         cfg = self.config
         b, t, _ = x.shape
         e = cfg.head_dim
@@ -104,12 +115,15 @@ class Attention(nn.Module):
             k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(x)
             v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
         cos, sin = rotary
-        q = apply_rotary(q.reshape(b, t, cfg.heads, e), cos, sin)
         k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
+        if queries is not None:
+            q, cos, sin, mask = q[:, -queries:], cos[:, -queries:], sin[:, -queries:], mask[:, :, -queries:]
+        tq = q.shape[1]
+        q = apply_rotary(q.reshape(b, tq, cfg.heads, e), cos, sin)
         attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask,
                                                 implementation=cfg.attention)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
-            attended.reshape(b, t, cfg.heads * e))
+            attended.reshape(b, tq, cfg.heads * e))
 
 
 class SwiGLU(nn.Module):
@@ -135,9 +149,12 @@ class LlamaBlock(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array):
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array, queries: int | None = None):
+        """`queries`: compute only the last `queries` tokens' outputs (see Attention)."""
         cfg = self.config
-        x = x + Attention(cfg, self.lora, self.dtype, name="attn")(RMSNorm(cfg.norm_eps, name="attn_norm")(x), rotary, mask)
+        attended = Attention(cfg, self.lora, self.dtype, name="attn")(
+            RMSNorm(cfg.norm_eps, name="attn_norm")(x), rotary, mask, queries)
+        x = (x if queries is None else x[:, -queries:]) + attended
         x = x + SwiGLU(cfg, self.lora, self.dtype, name="mlp")(RMSNorm(cfg.norm_eps, name="mlp_norm")(x))
         return x, None
 
@@ -167,14 +184,16 @@ class Llama(nn.Module):
         return self.embed_tokens(tokens).astype(self.dtype)
 
     def __call__(self, embeddings: jax.Array, positions: jax.Array, mask: jax.Array) -> jax.Array:
-        """[B, T, D] inputs, [B, T] positions, [B, 1, T, T] bool mask (query, key) -> [B, T, D] final hidden."""
-        rotary = rotary_tables(positions, self.config.head_dim, self.config.rope_theta)
+        """[B, T, D] inputs, [B, T] positions, [B, 1, T, T] bool mask (query, key) -> [B, T, D] final
+        hidden ([B, last_layer_queries, D], the last tokens', when the config sets it)."""
+        cfg = self.config
+        rotary = rotary_tables(positions, cfg.head_dim, cfg.rope_theta)
         x = embeddings.astype(self.dtype)
-        if self.config.scan_layers:
+        if cfg.scan_layers:
             x, _ = self.layers(x, rotary, mask)
         else:
-            for layer in self.layers:
-                x, _ = layer(x, rotary, mask)
+            for i, layer in enumerate(self.layers):
+                x, _ = layer(x, rotary, mask, cfg.last_layer_queries if i == cfg.depth - 1 else None)
         return self.norm(x)
 
     def logits(self, hidden: jax.Array) -> jax.Array:

@@ -22,8 +22,10 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from flax import traverse_util
+
 from vla_jax.models.film import FiLM, fused_modulations, modulate
-from vla_jax.models.lora import Dense, LoRAConfig
+from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -65,6 +67,42 @@ class ViTConfig:
     @property
     def num_prefix_tokens(self) -> int:
         return int(self.class_token) + self.registers
+
+
+# Serving widens each ViT's MLP to a multiple of this (`pad_mlp`) where that adds at most 1/16 of
+# its width. At SigLIP's 4304 XLA splits fc2's contraction on an H100 and so pads its kernel and
+# input on every call (two copies a block, 0.35 ms a call at 2 images); the 48 zero units cost 1 %
+# of SigLIP's MLP products instead. Small models (tiny, small) are left as they are.
+MLP_MULTIPLE = 256
+
+
+# The MLP-width axis of each leaf `pad_mlp` widens (fc2's bias is [D]: untouched).
+_MLP_PAD_AXIS = {("fc1", "kernel"): 1, ("fc1", "bias"): 0, ("fc2", "kernel"): 0}
+
+
+def padded_mlp_dim(mlp_dim: int) -> int:
+    """The serving MLP width: the next multiple of MLP_MULTIPLE if within mlp_dim / 16, else mlp_dim."""
+    padded = -(-mlp_dim // MLP_MULTIPLE) * MLP_MULTIPLE
+    return padded if 16 * (padded - mlp_dim) <= mlp_dim else mlp_dim
+
+
+def pad_mlp(vit_params: dict, mlp_dim: int) -> dict:
+    """A ViT tree with every block's MLP widened to `mlp_dim` by zeros: fc1's kernel columns and bias,
+    fc2's kernel rows. GELU(0) = 0, so the zero units add nothing and the output is unchanged.
+    Merge LoRA first (`lora.merge_lora`)."""
+    flat = traverse_util.flatten_dict(vit_params)
+    if any(k[-1] in LORA_LEAVES for k in flat):
+        raise ValueError("pad_mlp: LoRA adapters present; merge them first")
+    out = dict(flat)
+    for key, value in flat.items():
+        axis = _MLP_PAD_AXIS.get(key[1:]) if key[0].startswith("blocks_") else None
+        if axis is None:
+            continue
+        extra = mlp_dim - value.shape[axis]
+        if extra < 0:
+            raise ValueError(f"pad_mlp: {'/'.join(key)} is {value.shape[axis]} wide, more than mlp_dim {mlp_dim}")
+        out[key] = jnp.pad(value, [(0, extra if a == axis else 0) for a in range(value.ndim)])
+    return traverse_util.unflatten_dict(out)
 
 
 def layer_norm(x: jax.Array, eps: float, name: str) -> jax.Array:

@@ -95,6 +95,9 @@ class VLA(nn.Module):
     @nn.compact
     def __call__(self, batch: Mapping[str, jax.Array], hand_head: bool):
         cfg = self.config
+        if hand_head and cfg.llm.last_layer_queries is not None:
+            raise ValueError("VLA: the hand head reads the camera tokens' last hidden states, which "
+                             f"llm.last_layer_queries={cfg.llm.last_layer_queries} leaves out; run it with hand_head=False")
         dtype = jnp.dtype(cfg.dtype)
         b, n = batch["pixels_siglip"].shape[:2]
         p = cfg.siglip.num_patches
@@ -126,7 +129,7 @@ class VLA(nn.Module):
             "siglip/patches": siglip.reshape(b, n, p, -1),
             "dino/patches": dino.reshape(b, n, p, -1),
             "projector/patches": patches,
-            "llm/hidden": hidden,
+            "llm/hidden": hidden,  # [B, T, D]; the action block's only under llm.last_layer_queries
             "llm/action_hidden": action_hidden,
         }
         if hand_head:
