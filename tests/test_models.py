@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
-from vla_jax.models import film, llama, lora, proprio, sizes, vit, vla
+from vla_jax.models import activations, film, llama, lora, proprio, sizes, vit, vla
 from vla_jax.models.llama import Llama
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
@@ -140,6 +140,17 @@ def test_zero_widened_vit_mlp_computes_the_same_features(params):
         vit.pad_mlp(params["siglip"], widths["siglip"])
     with pytest.raises(ValueError, match="more than mlp_dim"):
         vit.pad_mlp(trained["siglip"], TINY.siglip.mlp_dim - 1)
+
+
+def test_exact_gelu_is_x_times_the_normal_cdf():
+    """activations.gelu: closed-form values (Phi(1) = 0.841344746..., Phi(-2) = 0.022750131...) and
+    jax.nn.gelu's exact (erfc) form to float32 rounding over [-8, 8]; the tanh form is jax's."""
+    x = jnp.linspace(-8.0, 8.0, 1601, dtype=jnp.float32)
+    np.testing.assert_allclose(activations.gelu(x), jax.nn.gelu(x, approximate=False), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(activations.gelu(jnp.array([0.0, 1.0, -2.0])),
+                               [0.0, 0.8413447460685429, -2 * 0.022750131948179195], rtol=1e-6, atol=1e-7)
+    np.testing.assert_array_equal(activations.gelu(x, approximate=True), jax.nn.gelu(x, approximate=True))
+    assert activations.gelu(x.astype(jnp.bfloat16)).dtype == jnp.bfloat16
 
 
 def test_patch_embedding_product_equals_the_strided_convolution():

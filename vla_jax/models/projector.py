@@ -11,6 +11,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from vla_jax.models.activations import gelu
 from vla_jax.models.lora import Dense, LoRAConfig
 
 
@@ -24,8 +25,8 @@ class VisionProjector(nn.Module):
     @nn.compact
     def __call__(self, features: jax.Array) -> jax.Array:
         h = Dense(4 * features.shape[-1], self.lora, dtype=self.dtype, name="fc1")(features)
-        h = Dense(self.width, self.lora, dtype=self.dtype, name="fc2")(jax.nn.gelu(h, approximate=False))
-        return Dense(self.width, self.lora, dtype=self.dtype, name="fc3")(jax.nn.gelu(h, approximate=False))
+        h = Dense(self.width, self.lora, dtype=self.dtype, name="fc2")(gelu(h))
+        return Dense(self.width, self.lora, dtype=self.dtype, name="fc3")(gelu(h))
 
 
 class ProprioProjector(nn.Module):
@@ -41,4 +42,4 @@ class ProprioProjector(nn.Module):
     def __call__(self, proprio: jax.Array) -> jax.Array:
         flat = proprio.reshape(proprio.shape[0], -1).astype(self.dtype)
         h = nn.Dense(self.width, dtype=self.dtype, name="fc1")(flat)
-        return nn.Dense(self.width, dtype=self.dtype, name="fc2")(jax.nn.gelu(h, approximate=False))[:, None, :]
+        return nn.Dense(self.width, dtype=self.dtype, name="fc2")(gelu(h))[:, None, :]

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 
 from flax import traverse_util
 
+from vla_jax.models.activations import gelu
 from vla_jax.models.film import FiLM, fused_modulations, modulate
 from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
 
@@ -166,7 +167,7 @@ class ViTBlock(nn.Module):
             x = modulate(x, gamma, beta)
         h = layer_norm(x, cfg.norm_eps, "norm2")
         h = Dense(cfg.mlp_dim, self.lora, dtype=self.dtype, name="fc1")(h)
-        h = jax.nn.gelu(h, approximate=cfg.activation == "gelu_tanh")
+        h = gelu(h, approximate=cfg.activation == "gelu_tanh")
         h = Dense(d, self.lora, dtype=self.dtype, name="fc2")(h)
         if cfg.layer_scale:
             h = LayerScale(name="ls2")(h)
