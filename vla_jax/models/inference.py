@@ -10,6 +10,12 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
   ViT's FiLM runs as one product for all its blocks (`film.fuse_film`), in the activation dtype
   (2 instead of 102 small float32 products at the `paper` size). Together: 351 argument buffers
   instead of 547, 22.28 ms against 22.71 ms at 2 images on an H100, same call;
+- the last LLM layer runs on the action block only (`LlamaConfig.last_layer_queries`: nothing
+  reads the other tokens' last states with the hand head off), each ViT's MLP is zero-widened to a
+  multiple of 256 where cheap (`vit.pad_mlp`; SigLIP's 4304 made XLA pad fc2's operands on every
+  call), the patch embeddings are products (no cuDNN convolution, so one CUDA graph), exact GELU
+  goes through `erf`, and the ViTs' LayerNorms are cuDNN's (`GPU_COMPILER_OPTIONS`): together
+  21.34 against 22.36 ms at 2 images on an H100, same call (sixth session);
 - the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
   stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
   against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
