@@ -56,7 +56,8 @@ from vla_jax.models.vit import pad_mlp, padded_mlp_dim
 # Threshold 0 MB: merge no dots. At the `paper` size on an H100 the merger's per-layer kernel
 # concatenation cost 1.41 ms of a 27.4 ms call (docs/PERFORMANCE.md).
 # cuDNN's LayerNorm kernels for the ViTs' norms (one kernel each instead of XLA's reduction and
-# normalisation pair): 22.07 against 22.40 ms at 2 images on an H100, same process.
+# normalisation pair): at 2 images on an H100, same process, 22.07 against 22.40 ms (sixth
+# session, call 8) and 21.34 against 21.52 ms (call 10).
 GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0, "xla_gpu_enable_cudnn_layer_norm": True}
 
 
@@ -64,7 +65,7 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     """The model config `predict` runs: unrolled LLM layers with fused q/k/v and gate/up products,
     no rematerialisation, the last layer computed for the action block only (nothing reads the
     other tokens' last states when the hand head is off), each ViT's FiLM in one product, its MLP
-    widened to a multiple of `vit.MLP_MULTIPLE`, and the ViTs on the LLM's attention
+    widened to a multiple of `vit.MLP_MULTIPLE` where cheap, and the ViTs on the LLM's attention
     implementation (the `paper` preset trains them on XLA's only because cuDNN's flash backward
     rejects their 261 tokens; the forward takes them)."""
     vit = {"attention": config.llm.attention, "fused_film": True}
@@ -98,8 +99,8 @@ def make_predict(config: vla.VLAConfig, codec: ActionCodec, compiler_options: Ma
                  ) -> Callable[[PackedTree, Mapping[str, jax.Array]], jax.Array]:
     """jit(predict)(params, observation) -> float32 [B, K, 23] raw actions.
 
-    `compiler_options`: XLA debug options for this program on top of `GPU_COMPILER_OPTIONS` (GPU)
-    or instead of none (other backends), e.g. {"xla_gpu_graph_enable_concurrent_region": True}.
+    `compiler_options`: further XLA debug options for this program (on GPUs on top of
+    `GPU_COMPILER_OPTIONS`), e.g. {"xla_gpu_graph_enable_concurrent_region": True}.
 
     observation: "images" uint8 [B, N, R, R, 3] (already at the model's resolution R, cameras in
     the model's order), "tokens" int32 [B, L] and "token_mask" bool [B, L] (the tokenised prompt),

@@ -21,7 +21,6 @@ from typing import Any, Literal
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-
 from flax import traverse_util
 
 from vla_jax.models.activations import gelu
@@ -75,8 +74,6 @@ class ViTConfig:
 # input on every call (two copies a block, 0.35 ms a call at 2 images); the 48 zero units cost 1 %
 # of SigLIP's MLP products instead. Small models (tiny, small) are left as they are.
 MLP_MULTIPLE = 256
-
-
 # The MLP-width axis of each leaf `pad_mlp` widens (fc2's bias is [D]: untouched).
 _MLP_PAD_AXIS = {("fc1", "kernel"): 1, ("fc1", "bias"): 0, ("fc2", "kernel"): 0}
 
@@ -115,7 +112,8 @@ class PatchEmbed(nn.Module):
     """Non-overlapping p x p patches -> width: a stride-p convolution (nn.Conv's parameters, kernel
     [p, p, 3, D] and bias [D], so checkpoints map unchanged) computed as one matrix product over
     the flattened patches. On a GPU a convolution runs through cuDNN outside XLA's CUDA graphs and
-    splits the ViT's program in two there; the product keeps the whole forward in one graph."""
+    split the serving call in two there; with the product the call is one graph (no latency change
+    on its own: 22.40 against 22.36 ms at 2 images on an H100, same call)."""
 
     width: int
     patch: int
