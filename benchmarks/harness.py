@@ -132,10 +132,7 @@ def measured_matmul_tflops(size: int = 8192, batch: int = 8, iters: int = 20, fl
     ka, kb = jax.random.split(jax.random.key(0))
     a = jax.random.normal(ka, (batch, size, size), jnp.bfloat16)
     b = jax.random.normal(kb, (size, size), jnp.bfloat16)
-    if float32_output:
-        product = jax.jit(lambda x, y: jnp.einsum("bij,jk->bik", x, y, preferred_element_type=jnp.float32
-                                                  ).astype(jnp.bfloat16))
-    else:
-        product = jax.jit(lambda x, y: jnp.einsum("bij,jk->bik", x, y))
+    accumulate = jnp.float32 if float32_output else None  # None: bf16 out (float32 accumulation inside)
+    product = jax.jit(lambda x, y: jnp.einsum("bij,jk->bik", x, y, preferred_element_type=accumulate).astype(jnp.bfloat16))
     timing = time_calls(lambda: product(a, b), jax.block_until_ready, warmup=3, iters=iters, desc="matmul")
     return 2 * batch * size ** 3 / timing["median_s"] / 1e12

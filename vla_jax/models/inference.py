@@ -51,7 +51,7 @@ from vla_jax.models.film import fuse_film
 from vla_jax.models.llama import fuse_projections, to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
-from vla_jax.models.vit import pad_mlp, padded_mlp_dim
+from vla_jax.models.vit import ViTConfig, pad_mlp, padded_mlp_dim
 
 # Threshold 0 MB: merge no dots. At the `paper` size on an H100 the merger's per-layer kernel
 # concatenation cost 1.41 ms of a 27.4 ms call (docs/PERFORMANCE.md).
@@ -68,12 +68,13 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     widened to a multiple of `vit.MLP_MULTIPLE` where cheap, and the ViTs on the LLM's attention
     implementation (the `paper` preset trains them on XLA's only because cuDNN's flash backward
     rejects their 261 tokens; the forward takes them)."""
-    vit = {"attention": config.llm.attention, "fused_film": True}
+    def serving_vit(vit: ViTConfig) -> ViTConfig:
+        return dataclasses.replace(vit, attention=config.llm.attention, fused_film=True,
+                                   mlp_dim=padded_mlp_dim(vit.mlp_dim))
+
     llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True,
                               last_layer_queries=config.num_action_tokens)
-    return dataclasses.replace(config, llm=llm, **{
-        name: dataclasses.replace(getattr(config, name), mlp_dim=padded_mlp_dim(getattr(config, name).mlp_dim), **vit)
-        for name in ("siglip", "dino")})
+    return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 
 def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
@@ -84,8 +85,9 @@ def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
     merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
     merged = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
     merged["llm"] = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
+    serving = inference_config(config)
     for name in ("siglip", "dino"):
-        merged[name] = pad_mlp(fuse_film(merged[name]), padded_mlp_dim(getattr(config, name).mlp_dim))
+        merged[name] = pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim)
     return pack(merged)
 
 
