@@ -15,6 +15,7 @@ recorded beside it).
 from __future__ import annotations
 
 import argparse
+import collections
 import dataclasses
 import time
 
@@ -83,11 +84,16 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     device = time_calls(lambda: compiled(params, on_device), jax.block_until_ready,
                         warmup=args.warmup, iters=args.iters, desc=f"device {num_images} img")
     out = np.asarray(compiled(params, observation))
-    count = flops.count_flops(inference.inference_config(config), batch_size=1, num_images=num_images,
-                              prompt_length=args.prompt_length, lora=False, hand_head=False).forward
+    products = flops.matmuls(inference.inference_config(config), batch_size=1, num_images=num_images,
+                             prompt_length=args.prompt_length, lora=False, hand_head=False)
+    count = sum(op.forward for op in products)
+    by_stage = collections.Counter()
+    for op in products:  # "dino/blocks_0/qkv" -> "dino": the model's modules, as trace_summary --hlo names them
+        by_stage[op.name.split("/")[0]] += op.forward
     floor_s = count / (rate_tflops * 1e12)
     row = {"images": num_images, "batch": 1, "compile_s": compile_s, "predict": host, "device": device,
            "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "flops": count,
+           "flops_by_stage": dict(by_stage),
            "floor_s": floor_s, "ratio_to_floor": host["median_s"] / floor_s,
            "device_ratio_to_floor": device["median_s"] / floor_s,
            "tflops_per_s": count / host["median_s"] / 1e12}
@@ -133,6 +139,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--variant", action="append", default=[], metavar="NAME=KEY:VALUE[,KEY:VALUE]",
                         help="also time the program compiled with these XLA options (repeatable), e.g. "
                              "concurrent=xla_gpu_graph_enable_concurrent_region:true")
+    parser.add_argument("--variant-images", type=int, nargs="*", default=None,
+                        help="the image counts the variants are timed at (default: --images)")
     parser.add_argument("--out", default=None)
     args = parser.parse_args(argv)
 
@@ -149,6 +157,7 @@ def main(argv=None) -> dict:
     predict = inference.make_predict(config, synthetic_codec(config.action_dim))
     record = environment({"benchmark": "infer", "size": args.size, "prompt_length": args.prompt_length,
                           "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
+                          "profile_images": args.profile_images if args.profile else None,
                           "matmul_tflops": rate, "matmul_tflops_float32_output": rate_float32_output,
                           "param_build_s": build_s,
                           "params": int(sum(x.size for x in jax.tree.leaves(params))),
@@ -166,7 +175,7 @@ def main(argv=None) -> dict:
             predict = inference.make_predict(config, synthetic_codec(config.action_dim))
             record["results"].append(bench(config, params, predict, n, args, rate))
     for name, options in map(parse_variant, args.variant):
-        for n in args.images:
+        for n in args.images if args.variant_images is None else args.variant_images:
             try:
                 row = bench(config, params, inference.make_predict(config, synthetic_codec(config.action_dim), options),
                             n, args, rate, variant=name)

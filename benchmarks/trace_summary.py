@@ -10,6 +10,14 @@ are grouped by name (times per call, averaged over the calls), by family (the na
 numeric suffix, so the per-layer copies of one fusion, e.g. `loop_convert_fusion_12` and `_57`,
 add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`), cuDNN attention (`sdpa`/`fmha`),
 XLA fusions, and the rest.
+
+With `--hlo` (the program's optimised HLO text, as `--xla_dump_to ... --xla_dump_hlo_as_text`
+writes it) each kernel is also attributed to the model stage its HLO instruction's `op_name`
+names (`.../VLA/dino/...` -> `dino`); library kernels (cuBLAS, cuDNN, memsets), which carry no HLO
+name in a trace, take the stage of the kernel before them. Each stage gets its kernels' time and
+its span (kernels plus the idle time before each). With `--infer-json` (bench_infer's output, which
+records each image count's matrix-product FLOPs per stage and the card's matmul rate) each stage's
+time is also set against its own FLOP floor.
 """
 
 from __future__ import annotations
@@ -56,11 +64,86 @@ def family(name: str) -> str:
     return re.sub(r"_\d+$", "", name)
 
 
+# An instruction line of the HLO text: its name, and the op_name / deduplicated_name of its metadata.
+_HLO_LINE = re.compile(r'^\s*(?:ROOT )?%([\w.\-]+) = .*?op_name="([^"]*)"(?:.*?deduplicated_name="([^"]*)")?')
+
+
+def stage_of(op_name: str) -> str:
+    """'jit(predict)/VLA/dino/blocks_0/qkv/dot_general' -> 'dino'; 'llm.embed' counts as 'llm';
+    the VLA's own ops between its modules (the sequence's assembly, the prompt condition) ->
+    'VLA glue'; ops outside the model (input casts, the codec's decode) -> 'outside the VLA'."""
+    if "/VLA/" not in op_name:
+        return "outside the VLA"
+    match = re.search(r"/VLA/([^/]+)/", op_name)
+    return match.group(1).split(".")[0] if match else "VLA glue"
+
+
+def kernel_stages(hlo_text: str) -> dict[str, str | None]:
+    """Kernel name -> the stage of the HLO instructions that launch it (None where they span
+    several stages). A kernel is named after its instruction, or after the `deduplicated_name`
+    that instructions sharing one kernel carry, with '.' written '_'."""
+    stages: dict[str, str | None] = {}
+    for line in hlo_text.splitlines():
+        match = _HLO_LINE.match(line)
+        if match is None:
+            continue
+        name, op_name, shared = match.groups()
+        kernel = (shared or name).replace(".", "_")
+        stage = stage_of(op_name)
+        stages[kernel] = stage if stages.get(kernel, stage) == stage else None
+    return stages
+
+
+def stage_times(call: list[dict], stages: dict[str, str | None]) -> dict[str, dict[str, float]]:
+    """Per stage (in order of first appearance): summed kernel time and span (kernels plus the idle
+    time before each), in us. Kernels with no single stage take the previous kernel's."""
+    out: dict[str, dict[str, float]] = {}
+    current = "unattributed"
+    for previous, event in zip([None] + call[:-1], call):
+        current = stages.get(event["name"]) or current
+        row = out.setdefault(current, {"busy_us": 0.0, "span_us": 0.0, "kernels": 0})
+        idle = 0.0 if previous is None else max(0.0, event["ts"] - previous["ts"] - previous["dur"])
+        row["busy_us"] += event["dur"]
+        row["span_us"] += event["dur"] + idle
+        row["kernels"] += 1
+    return out
+
+
+def stage_floors_us(infer_json: str) -> tuple[dict[str, float], str]:
+    """Each stage's FLOP floor in us for the profiled image count of a bench_infer output, and a
+    line naming it."""
+    with open(infer_json) as handle:
+        record = json.load(handle)
+    rows = [r for r in record["results"] if "variant" not in r and "flops_by_stage" in r]
+    row = next((r for r in rows if r["images"] == record.get("profile_images")), None)
+    if row is None:
+        raise ValueError(f"trace_summary: {infer_json} has no 'flops_by_stage' row for the profiled "
+                         f"image count {record.get('profile_images')!r} (written by bench_infer --profile?)")
+    rate = record["matmul_tflops"] * 1e12
+    return ({stage: 1e6 * f / rate for stage, f in row["flops_by_stage"].items()},
+            f"{row['images']} images, floors at {record['matmul_tflops']:.0f} TFLOP/s")
+
+
+def print_stages(full: list[list[dict]], stages: dict[str, str | None], infer_json: str | None) -> None:
+    floors, label = stage_floors_us(infer_json) if infer_json else ({}, "")
+    print(f"by model stage{f' ({label})' if label else ''}:")
+    per_call = [stage_times(call, stages) for call in full]
+    for stage, first in per_call[0].items():
+        busy = sum(c[stage]["busy_us"] for c in per_call) / len(per_call)
+        span = sum(c[stage]["span_us"] for c in per_call) / len(per_call)
+        line = f"  {stage:<20} {first['kernels']:5d} kernels  busy {busy / 1e3:6.2f} ms  span {span / 1e3:6.2f} ms"
+        if floors.get(stage):
+            line += f"  floor {floors[stage] / 1e3:6.2f} ms  span/floor {span / floors[stage]:5.2f}"
+        print(line)
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trace", help="a *.trace.json.gz from jax.profiler")
     parser.add_argument("--call-gap-us", type=float, default=1500.0)
     parser.add_argument("--top", type=int, default=12)
+    parser.add_argument("--hlo", default=None, help="the program's optimised HLO text: times per model stage")
+    parser.add_argument("--infer-json", default=None, help="bench_infer's output: each stage's FLOP floor")
     args = parser.parse_args(argv)
 
     with gzip.open(args.trace) as handle:
@@ -89,6 +172,10 @@ def main(argv=None) -> None:
     print("by family:")
     for name, us in by_family.most_common(args.top):
         print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{family_count[name]:.0f}")
+    if args.hlo:
+        opener = gzip.open if args.hlo.endswith(".gz") else open
+        with opener(args.hlo, "rt") as handle:
+            print_stages(full, kernel_stages(handle.read()), args.infer_json)
 
 
 if __name__ == "__main__":

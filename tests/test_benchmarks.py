@@ -35,16 +35,20 @@ def test_random_params_have_the_shapes_and_dtypes_asked_for_and_are_not_zero():
 
 def test_bench_infer_tiny(tmp_path):
     out = tmp_path / "infer.json"
-    bench_infer.main(["--size", "tiny", "--images", "1", "--warmup", "1", "--iters", "2", "--out", str(out),
-                      "--variant", "exact=xla_cpu_enable_fast_math:false"])
+    bench_infer.main(["--size", "tiny", "--images", "2", "1", "--warmup", "1", "--iters", "2", "--out", str(out),
+                      "--variant", "exact=xla_cpu_enable_fast_math:false", "--variant-images", "1"])
     record = json.loads(out.read_text())
-    row, variant = record["results"]
+    two, row, variant = record["results"]  # the variant at 1 image only
+    assert two["images"] == 2 and row["images"] == variant["images"] == 1
     assert variant["variant"] == "exact" and variant["compiler_options"] == {"xla_cpu_enable_fast_math": False}
     assert variant["output_shape"] == row["output_shape"] and variant["flops"] == row["flops"]
     assert row["output_shape"] == [1, 4, 23] and row["output_finite"]
     assert row["flops"] == flops.count_flops(inference.inference_config(get_config("tiny")), batch_size=1, num_images=1, prompt_length=32,
                                              lora=False, hand_head=False).forward
     assert row["ratio_to_floor"] == pytest.approx(row["predict"]["median_s"] / row["floor_s"])
+    # The per-stage split names the VLA's modules (as trace_summary --hlo does) and adds up.
+    assert set(row["flops_by_stage"]) == {"siglip", "dino", "projector", "proprio_projector", "llm", "action_head"}
+    assert sum(row["flops_by_stage"].values()) == row["flops"]
     assert record["matmul_tflops"] > 0
 
 
@@ -127,3 +131,45 @@ def test_trace_summary_splits_calls_at_idle_gaps_and_sums_kernel_time(tmp_path, 
     # The two copies of one fusion add up under their family: 30 us, two kernels a call.
     family = out.split("by family:")[1]
     assert re.search(r"loop_add_fusion\s+0\.030 ms  x2", family), family
+
+
+def test_trace_summary_attributes_kernels_to_model_stages_through_the_hlo(tmp_path, capsys):
+    hlo = "\n".join([
+        'ENTRY %main (p: bf16[2]) -> bf16[2] {',
+        '  %loop_add_fusion.3 = bf16[2]{0} fusion(%p), kind=kLoop, calls=%f3, metadata={op_name="jit(predict)/VLA/dino/blocks_0/add" scheduling_name="a"}',
+        '  %loop_add_fusion.17 = bf16[2]{0} fusion(%p), kind=kLoop, calls=%f17, metadata={op_name="jit(predict)/VLA/llm.embed/add"}',
+        # Two instructions of two stages sharing one kernel: it cannot name a stage itself.
+        '  %input_reduce_fusion.2 = f32[2]{0} fusion(%p), kind=kInput, calls=%r2, metadata={op_name="jit(predict)/VLA/dino/blocks_0/norm1/reduce_sum" deduplicated_name="input_reduce_fusion.2"}',
+        '  %input_reduce_fusion.5 = f32[2]{0} fusion(%p), kind=kInput, calls=%r5, metadata={op_name="jit(predict)/VLA/llm/layers_0/norm/reduce_sum" deduplicated_name="input_reduce_fusion.2"}',
+        '  %concatenate_fusion.1 = bf16[4]{0} fusion(%p), kind=kLoop, calls=%c1, metadata={op_name="jit(predict)/VLA/concatenate"}',
+        '  ROOT %convert.1 = f32[2]{0} convert(%p), metadata={op_name="jit(predict)/convert_element_type"}',
+        '}'])
+    stages = trace_summary.kernel_stages(hlo)
+    assert stages == {"loop_add_fusion_3": "dino", "loop_add_fusion_17": "llm", "input_reduce_fusion_2": None,
+                      "concatenate_fusion_1": "VLA glue", "convert_1": "outside the VLA"}
+
+    def kernel(name, ts, dur):
+        return {"ph": "X", "pid": 1, "tid": 7, "name": name, "ts": ts, "dur": dur}
+    # dino fusion 10 us; a cuBLAS kernel after 5 us idle (dino's); the llm fusion after 5 us idle;
+    # the shared reduction right after it (the llm's, from the kernel before it).
+    call = [kernel("loop_add_fusion_3", 0, 10), kernel("nvjet_sm90_x", 15, 100),
+            kernel("loop_add_fusion_17", 120, 20), kernel("input_reduce_fusion_2", 140, 10)]
+    assert trace_summary.stage_times(call, stages) == {
+        "dino": {"busy_us": 110.0, "span_us": 115.0, "kernels": 2},
+        "llm": {"busy_us": 30.0, "span_us": 35.0, "kernels": 2}}
+
+    meta = [{"ph": "M", "pid": 1, "name": "process_name", "args": {"name": "/device:GPU:0"}}]
+    trace = tmp_path / "t.trace.json.gz"
+    with gzip.open(trace, "wt") as handle:
+        json.dump({"traceEvents": meta + call + [dict(e, ts=e["ts"] + 10_000) for e in call]}, handle)
+    (tmp_path / "hlo.txt").write_text(hlo)
+    # 1e10 FLOPs at 100 TFLOP/s: a 100 us floor for dino; 7e9: 70 us for the llm.
+    infer = {"matmul_tflops": 100.0, "profile_images": 2,
+             "results": [{"images": 1, "flops_by_stage": {"dino": 1}},
+                         {"images": 2, "flops_by_stage": {"dino": 1e10, "llm": 7e9}}]}
+    (tmp_path / "infer.json").write_text(json.dumps(infer))
+    trace_summary.main([str(trace), "--hlo", str(tmp_path / "hlo.txt"), "--infer-json", str(tmp_path / "infer.json")])
+    out = capsys.readouterr().out.split("by model stage")[1]
+    assert "2 images, floors at 100 TFLOP/s" in out
+    assert re.search(r"dino\s+2 kernels  busy   0\.11 ms  span   0\.12 ms  floor   0\.10 ms  span/floor  1\.15", out), out
+    assert re.search(r"llm\s+2 kernels  busy   0\.03 ms  span   0\.04 ms  floor   0\.07 ms  span/floor  0\.50", out), out

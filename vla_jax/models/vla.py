@@ -31,6 +31,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.experimental.compute_on import compute_on
 
 from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
@@ -109,7 +110,11 @@ class VLA(nn.Module):
 
         def encode(key, vit_config, name):
             pixels = batch[key].reshape((b * n,) + batch[key].shape[2:])
-            return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
+            if vit_config.gpu_stream is None:
+                return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
+            # Its own (jitted) call, annotated for a second GPU stream: see ViTConfig.gpu_stream.
+            with compute_on(f"gpu_stream:{vit_config.gpu_stream}"):
+                return nn.jit(ViT)(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
 
         siglip = encode("pixels_siglip", cfg.siglip, "siglip")
         dino = encode("pixels_dino", cfg.dino, "dino")
