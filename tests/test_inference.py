@@ -4,6 +4,7 @@ import dataclasses
 
 import jax
 import numpy as np
+import pytest
 
 from benchmarks import bench_infer, harness
 from configs.arms import ARMS
@@ -88,3 +89,5 @@ def test_siglip_runs_as_its_own_call_annotated_for_a_second_gpu_stream():
     outputs, _ = jax.jit(lambda p, b: vla.apply(p, b, inline, train=False, hand_head=False))(served.unpack(), batch)
     reference = codec.decode(outputs["actions"], observation["proprio"][:, -1])
     np.testing.assert_allclose(np.asarray(predict(served, observation)), np.asarray(reference), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="gpu_stream 0 must be None or >= 1"):
+        dataclasses.replace(config.siglip, gpu_stream=0)

@@ -49,9 +49,9 @@ class ViTConfig:
     # Every block's FiLM gamma and beta from one product (`film.fused_modulations`, built from trained
     # weights by `film.fuse_film`): the serving layout.
     fused_film: bool = False
-    # Serving: the VLA runs this encoder as its own call annotated for GPU stream N (jax's
-    # `compute_on("gpu_stream:N")`), so that with `xla_gpu_experimental_stream_annotation` XLA may
-    # run it beside the other encoder; the numbers are the same on any backend.
+    # Serving: the VLA runs this encoder as its own call annotated for GPU stream N (the form of
+    # jax's `compute_on("gpu_stream:N")`), so that with `xla_gpu_experimental_stream_annotation` XLA
+    # may run it beside the other encoder; the numbers are the same on any backend.
     gpu_stream: int | None = None
 
     def __post_init__(self):

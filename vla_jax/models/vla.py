@@ -31,7 +31,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental.compute_on import compute_on
+from jax.experimental.xla_metadata import set_xla_metadata
 
 from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
@@ -112,8 +112,9 @@ class VLA(nn.Module):
             pixels = batch[key].reshape((b * n,) + batch[key].shape[2:])
             if vit_config.gpu_stream is None:
                 return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
-            # Its own (jitted) call, annotated for a second GPU stream: see ViTConfig.gpu_stream.
-            with compute_on(f"gpu_stream:{vit_config.gpu_stream}"):
+            # Its own (jitted, not inlined) call annotated for a second GPU stream, the form jax's
+            # `compute_on("gpu_stream:N")` lowers to (whose API differs between jax 0.10 and 0.11).
+            with set_xla_metadata(_xla_stream_annotation=str(vit_config.gpu_stream), inlineable="false"):
                 return nn.jit(ViT)(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
 
         siglip = encode("pixels_siglip", cfg.siglip, "siglip")
