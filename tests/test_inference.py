@@ -4,7 +4,6 @@ import dataclasses
 
 import jax
 import numpy as np
-import pytest
 
 from benchmarks import bench_infer, harness
 from configs.arms import ARMS
@@ -63,31 +62,4 @@ def test_inference_config_unrolls_and_gives_the_vits_the_llms_attention():
     served = inference.inference_config(trained)
     assert not served.llm.scan_layers and served.llm.remat_policy is None
     assert served.llm.attention == served.siglip.attention == served.dino.attention == "cudnn"
-    assert served.siglip.gpu_stream == inference.SIGLIP_STREAM and served.dino.gpu_stream is None
     assert dataclasses.replace(served, llm=trained.llm, siglip=trained.siglip, dino=trained.dino) == trained
-
-
-def test_siglip_runs_as_its_own_call_annotated_for_a_second_gpu_stream():
-    """Serving lowers SigLIP as a non-inlined call tagged for GPU stream 1 (what XLA's stream
-    annotation needs to run it beside DINOv2); the unannotated layout computes the same chunk."""
-    config = LORA_TINY
-    params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=6, scale=0.05)
-    codec = bench_infer.synthetic_codec(config.action_dim)
-    observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=2)
-    served = inference.inference_params(params, config)
-    predict = inference.make_predict(config, codec)
-    text = predict.lower(served, observation).as_text()
-    calls = [line for line in text.splitlines() if "_xla_stream_annotation" in line and "call @" in line]
-    assert len(calls) == 1 and '_xla_stream_annotation = "1"' in calls[0] and 'inlineable = "false"' in calls[0]
-    # The same serving program with SigLIP inline, through the model directly.
-    inline = inference.inference_config(config)
-    inline = dataclasses.replace(inline, siglip=dataclasses.replace(inline.siglip, gpu_stream=None))
-    batch = {"pixels_siglip": inference.normalize_pixels(observation["images"], transforms.SIGLIP_MEAN, transforms.SIGLIP_STD),
-             "pixels_dino": inference.normalize_pixels(observation["images"], transforms.IMAGENET_MEAN, transforms.IMAGENET_STD),
-             "tokens": observation["tokens"], "token_mask": observation["token_mask"],
-             "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
-    outputs, _ = jax.jit(lambda p, b: vla.apply(p, b, inline, train=False, hand_head=False))(served.unpack(), batch)
-    reference = codec.decode(outputs["actions"], observation["proprio"][:, -1])
-    np.testing.assert_allclose(np.asarray(predict(served, observation)), np.asarray(reference), rtol=1e-5, atol=1e-5)
-    with pytest.raises(ValueError, match="gpu_stream 0 must be None or >= 1"):
-        dataclasses.replace(config.siglip, gpu_stream=0)

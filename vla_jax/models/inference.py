@@ -59,9 +59,6 @@ from vla_jax.models.vit import ViTConfig, pad_mlp, padded_mlp_dim
 # normalisation pair): at 2 images on an H100, same process, 22.07 against 22.40 ms (sixth
 # session, call 8) and 21.34 against 21.52 ms (call 10).
 GPU_COMPILER_OPTIONS = {"xla_gpu_dot_merger_threshold_mb": 0, "xla_gpu_enable_cudnn_layer_norm": True}
-# The GPU stream SigLIP's call is annotated for at serving (`ViTConfig.gpu_stream`); DINOv2 stays
-# on the default stream.
-SIGLIP_STREAM = 1
 
 
 def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
@@ -70,16 +67,14 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     other tokens' last states when the hand head is off), each ViT's FiLM in one product, its MLP
     widened to a multiple of `vit.MLP_MULTIPLE` where cheap, and the ViTs on the LLM's attention
     implementation (the `paper` preset trains them on XLA's only because cuDNN's flash backward
-    rejects their 261 tokens; the forward takes them), and SigLIP as its own call annotated for a
-    second GPU stream (`ViTConfig.gpu_stream`), independent of DINOv2's."""
-    def serving_vit(vit: ViTConfig, gpu_stream: int | None) -> ViTConfig:
+    rejects their 261 tokens; the forward takes them)."""
+    def serving_vit(vit: ViTConfig) -> ViTConfig:
         return dataclasses.replace(vit, attention=config.llm.attention, fused_film=True,
-                                   mlp_dim=padded_mlp_dim(vit.mlp_dim), gpu_stream=gpu_stream)
+                                   mlp_dim=padded_mlp_dim(vit.mlp_dim))
 
     llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True,
                               last_layer_queries=config.num_action_tokens)
-    return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip, SIGLIP_STREAM),
-                               dino=serving_vit(config.dino, None))
+    return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 
 def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:

@@ -49,10 +49,6 @@ class ViTConfig:
     # Every block's FiLM gamma and beta from one product (`film.fused_modulations`, built from trained
     # weights by `film.fuse_film`): the serving layout.
     fused_film: bool = False
-    # Serving: the VLA runs this encoder as its own call annotated for GPU stream N (the form of
-    # jax's `compute_on("gpu_stream:N")`), so that with `xla_gpu_experimental_stream_annotation` XLA
-    # may run it beside the other encoder; the numbers are the same on any backend.
-    gpu_stream: int | None = None
 
     def __post_init__(self):
         if self.image_size % self.patch:
@@ -61,8 +57,6 @@ class ViTConfig:
             raise ValueError(f"ViTConfig: width {self.width} is not divisible by heads {self.heads}")
         if self.attention not in (None, "xla", "cudnn"):
             raise ValueError(f"ViTConfig: attention {self.attention!r} must be None, 'xla' or 'cudnn'")
-        if self.gpu_stream is not None and self.gpu_stream < 1:
-            raise ValueError(f"ViTConfig: gpu_stream {self.gpu_stream} must be None or >= 1 (0 is the default stream)")
         if not -self.depth <= self.feature_block < self.depth:
             raise ValueError(f"ViTConfig: feature_block {self.feature_block} outside depth {self.depth}")
 

@@ -31,7 +31,6 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.experimental.xla_metadata import set_xla_metadata
 
 from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
@@ -110,12 +109,7 @@ class VLA(nn.Module):
 
         def encode(key, vit_config, name):
             pixels = batch[key].reshape((b * n,) + batch[key].shape[2:])
-            if vit_config.gpu_stream is None:
-                return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
-            # Its own (jitted, not inlined) call annotated for a second GPU stream, the form jax's
-            # `compute_on("gpu_stream:N")` lowers to (whose API differs between jax 0.10 and 0.11).
-            with set_xla_metadata(_xla_stream_annotation=str(vit_config.gpu_stream), inlineable="false"):
-                return nn.jit(ViT)(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
+            return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
 
         siglip = encode("pixels_siglip", cfg.siglip, "siglip")
         dino = encode("pixels_dino", cfg.dino, "dino")
