@@ -8,10 +8,12 @@
 # attention are preceded by a Memset node and a 2-5 us wait, ~0.8 ms a call in call 10's profile).
 # Then the PyTorch peer's forward at 1, 2 and 4 images. (A first run of this call, 13a, failed in
 # its first step on jax 0.11's compute_on API; its peer and base (725bb17) steps ran.)
-# Prepare: rm -rf .perf13 && mkdir -p .perf13 && cp -r vla_jax benchmarks configs experiments .perf13/
+# Ran at 99f1404; the annotation was reverted after it (no gain). To rerun:
+# Prepare: rm -rf .perf13 && mkdir -p .perf13 && git archive 99f1404 vla_jax benchmarks configs experiments | tar -x -C .perf13
 # run(command="cd .perf13 && bash benchmarks/device/call13.sh", carry=[".perf13"]).
 source benchmarks/device/steps.sh
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
+rm -rf /tmp/prof /tmp/dump  # a warm machine keeps an earlier call's files
 step infer 330 env XLA_FLAGS="--xla_dump_to=/tmp/dump --xla_dump_hlo_module_re=jit_predict --xla_dump_hlo_as_text" \
   $infer --images 2 1 4 --profile /tmp/prof --out $R/infer.json --variant-images 2 \
   --variant streams=xla_gpu_experimental_stream_annotation:true \
