@@ -145,6 +145,8 @@ def main(argv=None) -> None:
     parser.add_argument("--hlo", default=None, help="the program's optimised HLO text: times per model stage")
     parser.add_argument("--infer-json", default=None, help="bench_infer's output: each stage's FLOP floor")
     args = parser.parse_args(argv)
+    if args.infer_json and not args.hlo:
+        parser.error("--infer-json sets each model stage against its floor: it needs --hlo to find the stages")
 
     with gzip.open(args.trace) as handle:
         kernels = gpu_kernels(json.load(handle))
@@ -175,7 +177,11 @@ def main(argv=None) -> None:
     if args.hlo:
         opener = gzip.open if args.hlo.endswith(".gz") else open
         with opener(args.hlo, "rt") as handle:
-            print_stages(full, kernel_stages(handle.read()), args.infer_json)
+            stages = kernel_stages(handle.read())
+        if not stages:
+            raise ValueError(f"trace_summary: {args.hlo} has no HLO instruction with an op_name "
+                             "(expected the *after_optimizations.txt that --xla_dump_hlo_as_text writes)")
+        print_stages(full, stages, args.infer_json)
 
 
 if __name__ == "__main__":

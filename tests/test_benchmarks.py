@@ -173,3 +173,9 @@ def test_trace_summary_attributes_kernels_to_model_stages_through_the_hlo(tmp_pa
     assert "2 images, floors at 100 TFLOP/s" in out
     assert re.search(r"dino\s+2 kernels  busy   0\.11 ms  span   0\.12 ms  floor   0\.10 ms  span/floor  1\.15", out), out
     assert re.search(r"llm\s+2 kernels  busy   0\.03 ms  span   0\.04 ms  floor   0\.07 ms  span/floor  0\.50", out), out
+    # Bad input: floors without the HLO that finds the stages; a file that is not optimised HLO text.
+    with pytest.raises(SystemExit):
+        trace_summary.main([str(trace), "--infer-json", str(tmp_path / "infer.json")])
+    (tmp_path / "not_hlo.txt").write_text("hello\n")
+    with pytest.raises(ValueError, match="not_hlo.txt has no HLO instruction"):
+        trace_summary.main([str(trace), "--hlo", str(tmp_path / "not_hlo.txt")])
