@@ -3,10 +3,12 @@
     python benchmarks/bench_infer.py --size paper --images 1 2 4 --out infer.json
 
 For each image count: random bf16 weights (LoRA merged), a uint8 observation on the host, and
-`vla_jax.models.inference.make_predict`'s compiled program (pixel normalisation, SigLIP, DINOv2,
-projector, LLaMA, action head, codec decode); the timed call goes from host numpy to a host numpy
-[1, K, 23] chunk. Also timed: the same program on inputs already on the device ("device"), which
-separates the transfers from the model. The floor is the call's matmul FLOPs (vla_jax.models.flops,
+`vla_jax.models.inference.Predict`'s compiled programs (the prompt's FiLM modulations, pixel
+normalisation, SigLIP, DINOv2, projector, LLaMA, action head, codec decode); the timed call goes
+from host numpy to a host numpy [1, K, 23] chunk, with the same prompt every call (as in an
+episode: the modulations are computed once). Also timed: the same with a prompt that changes every
+call ("predict_new_prompt", the modulations computed each time) and on inputs already on the
+device ("device"), which separates the transfers from the model. The floor is the call's matmul FLOPs (vla_jax.models.flops,
 counted on the serving config the call runs) over the card's bf16 matmul rate measured in the same
 run (bf16 outputs, as the model's products; the float32-output rate of earlier sessions is
 recorded beside it).
@@ -17,6 +19,7 @@ from __future__ import annotations
 import argparse
 import collections
 import dataclasses
+import itertools
 import time
 
 import jax
@@ -76,10 +79,15 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     label = f"{variant} " if variant else ""
     observation = synthetic_observation(config, num_images, args.prompt_length, seed=num_images)
     start = time.perf_counter()
-    compiled = predict.lower(params, observation).compile()
+    compiled = predict.compile(params, observation)
     compile_s = time.perf_counter() - start
     host = time_calls(lambda: np.asarray(compiled(params, observation)), lambda _: None,
                       warmup=args.warmup, iters=args.iters, desc=f"predict {num_images} img")
+    # A prompt that changes every call: the FiLM modulations are computed in every call then.
+    other = synthetic_observation(config, num_images, args.prompt_length, seed=num_images + 100)["tokens"]
+    prompts = itertools.cycle([observation, {**observation, "tokens": other}])
+    new_prompt = time_calls(lambda: np.asarray(compiled(params, next(prompts))), lambda _: None,
+                            warmup=args.warmup, iters=args.iters, desc=f"new prompts {num_images} img")
     on_device = jax.device_put(observation)
     device = time_calls(lambda: compiled(params, on_device), jax.block_until_ready,
                         warmup=args.warmup, iters=args.iters, desc=f"device {num_images} img")
@@ -92,12 +100,14 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
         by_stage[op.name.split("/")[0]] += op.forward
     floor_s = count / (rate_tflops * 1e12)
     row = {"images": num_images, "batch": 1, "compile_s": compile_s, "predict": host, "device": device,
+           "predict_new_prompt": new_prompt,
            "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "flops": count,
            "flops_by_stage": dict(by_stage),
            "floor_s": floor_s, "ratio_to_floor": host["median_s"] / floor_s,
            "device_ratio_to_floor": device["median_s"] / floor_s,
            "tflops_per_s": count / host["median_s"] / 1e12}
     print(f"infer {label}images={num_images}  predict {1e3 * host['median_s']:.2f} ms  device {1e3 * device['median_s']:.2f} ms  "
+          f"new prompt each call {1e3 * new_prompt['median_s']:.2f} ms  "
           f"floor {1e3 * floor_s:.2f} ms  ratio {row['ratio_to_floor']:.2f}  compile {compile_s:.0f} s")
     if args.profile and num_images == args.profile_images and variant is None:
         jax.profiler.start_trace(args.profile, create_perfetto_trace=True)
@@ -153,15 +163,16 @@ def main(argv=None) -> dict:
     print(f"bf16 matmul rate {rate:.0f} TFLOP/s ({rate_float32_output:.0f} with float32 outputs, "
           f"the fifth session's measurement)")
     params, build_s = build_params(config, seed=0)
-    print(f"parameters built in {build_s:.1f} s: {len(jax.tree.leaves(params))} buffers")
-    predict = inference.make_predict(config, synthetic_codec(config.action_dim))
+    print(f"parameters built in {build_s:.1f} s: buffers per program "
+          f"{ {stage: len(jax.tree.leaves(tree)) for stage, tree in params.items()} }")
+    predict = inference.Predict(config, synthetic_codec(config.action_dim))
     record = environment({"benchmark": "infer", "size": args.size, "prompt_length": args.prompt_length,
                           "scan_layers": args.scan_layers, "attention": args.attention, **jax_device_info(),
                           "profile_images": args.profile_images if args.profile else None,
                           "matmul_tflops": rate, "matmul_tflops_float32_output": rate_float32_output,
                           "param_build_s": build_s,
-                          "params": int(sum(x.size for x in jax.tree.leaves(params))),
-                          "argument_buffers": len(jax.tree.leaves(params))})
+                          "params": int(sum(x.size for x in {id(x): x for x in jax.tree.leaves(params)}.values())),
+                          "argument_buffers": {stage: len(jax.tree.leaves(tree)) for stage, tree in params.items()}})
     record["results"] = []
     for n in args.images:
         try:
@@ -172,12 +183,12 @@ def main(argv=None) -> dict:
             print(f"cudnn attention failed ({str(error).splitlines()[0][:200]}); falling back to xla")
             record["attention_fallback"] = str(error)[:500]
             config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank, attention="xla")
-            predict = inference.make_predict(config, synthetic_codec(config.action_dim))
+            predict = inference.Predict(config, synthetic_codec(config.action_dim))
             record["results"].append(bench(config, params, predict, n, args, rate))
     for name, options in map(parse_variant, args.variant):
         for n in args.images if args.variant_images is None else args.variant_images:
             try:
-                row = bench(config, params, inference.make_predict(config, synthetic_codec(config.action_dim), options),
+                row = bench(config, params, inference.Predict(config, synthetic_codec(config.action_dim), options),
                             n, args, rate, variant=name)
             except Exception as error:  # an option this XLA does not know, or a compile failure
                 row = {"images": n, "error": str(error)[:500]}

@@ -11,9 +11,10 @@ numeric suffix, so the per-layer copies of one fusion, e.g. `loop_convert_fusion
 add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`), cuDNN attention (`sdpa`/`fmha`),
 XLA fusions, and the rest.
 
-With `--hlo` (the program's optimised HLO text, as `--xla_dump_to ... --xla_dump_hlo_as_text`
-writes it) each kernel is also attributed to the model stage its HLO instruction's `op_name`
-names (`.../VLA/dino/...` -> `dino`); library kernels (cuBLAS, cuDNN, memsets), which carry no HLO
+With `--hlo` (the programs' optimised HLO texts, as `--xla_dump_to ... --xla_dump_hlo_as_text`
+writes them, one file per program; a kernel is looked up in the module its trace event names)
+each kernel is also attributed to the model stage its HLO instruction's `op_name` names
+(`.../VLA/dino/...` or `.../VLA.encode/dino/...` -> `dino`); library kernels (cuBLAS, cuDNN, memsets), which carry no HLO
 name in a trace, take the stage of the kernel before them. Each stage gets its kernels' time and
 its span (kernels plus the idle time before each). With `--infer-json` (bench_infer's output, which
 records each image count's matrix-product FLOPs per stage and the card's matmul rate) each stage's
@@ -69,38 +70,46 @@ _HLO_LINE = re.compile(r'^\s*(?:ROOT )?%([\w.\-]+) = .*?op_name="([^"]*)"(?:.*?d
 
 
 def stage_of(op_name: str) -> str:
-    """'jit(predict)/VLA/dino/blocks_0/qkv/dot_general' -> 'dino'; 'llm.embed' counts as 'llm';
-    the VLA's own ops between its modules (the sequence's assembly, the prompt condition) ->
-    'VLA glue'; ops outside the model (input casts, the codec's decode) -> 'outside the VLA'."""
-    if "/VLA/" not in op_name:
+    """'jit(predict)/VLA/dino/blocks_0/qkv/dot_general' or 'jit(predict_encode)/VLA.encode/dino/...'
+    -> 'dino'; 'llm.embed' counts as 'llm'; the VLA's own ops between its modules (the sequence's
+    assembly, the prompt condition) -> 'VLA glue'; every ViT's fused FiLM run on its own
+    (`FusedFiLM`, serving's condition program) -> 'film'; other ops outside the model (input casts,
+    the codec's decode) -> 'outside the VLA'."""
+    if "/FusedFiLM/" in op_name:
+        return "film"
+    if not re.search(r"/VLA(\.\w+)?/", op_name):
         return "outside the VLA"
-    match = re.search(r"/VLA/([^/]+)/", op_name)
+    match = re.search(r"/VLA(?:\.\w+)?/([^/]+)/", op_name)
     return match.group(1).split(".")[0] if match else "VLA glue"
 
 
-def kernel_stages(hlo_text: str) -> dict[str, str | None]:
-    """Kernel name -> the stage of the HLO instructions that launch it (None where they span
-    several stages). A kernel is named after its instruction, or after the `deduplicated_name`
-    that instructions sharing one kernel carry, with '.' written '_'."""
-    stages: dict[str, str | None] = {}
+def kernel_stages(hlo_text: str) -> dict[tuple[str | None, str], str | None]:
+    """(module, kernel name) -> the stage of the HLO instructions that launch it (None where they
+    span several stages). The module is the text's `HloModule` name (None without that header), as
+    a trace's kernels carry it in `args.hlo_module`. A kernel is named after its instruction, or
+    after the `deduplicated_name` that instructions sharing one kernel carry, with '.' written '_'."""
+    header = re.search(r"^HloModule ([\w.\-]+)", hlo_text, re.MULTILINE)
+    module = header.group(1) if header else None
+    stages: dict[tuple[str | None, str], str | None] = {}
     for line in hlo_text.splitlines():
         match = _HLO_LINE.match(line)
         if match is None:
             continue
         name, op_name, shared = match.groups()
-        kernel = (shared or name).replace(".", "_")
+        kernel = (module, (shared or name).replace(".", "_"))
         stage = stage_of(op_name)
         stages[kernel] = stage if stages.get(kernel, stage) == stage else None
     return stages
 
 
-def stage_times(call: list[dict], stages: dict[str, str | None]) -> dict[str, dict[str, float]]:
+def stage_times(call: list[dict], stages: dict[tuple[str | None, str], str | None]) -> dict[str, dict[str, float]]:
     """Per stage (in order of first appearance): summed kernel time and span (kernels plus the idle
     time before each), in us. Kernels with no single stage take the previous kernel's."""
     out: dict[str, dict[str, float]] = {}
     current = "unattributed"
     for previous, event in zip([None] + call[:-1], call):
-        current = stages.get(event["name"]) or current
+        module = event.get("args", {}).get("hlo_module")
+        current = stages.get((module, event["name"])) or stages.get((None, event["name"])) or current
         row = out.setdefault(current, {"busy_us": 0.0, "span_us": 0.0, "kernels": 0})
         idle = 0.0 if previous is None else max(0.0, event["ts"] - previous["ts"] - previous["dur"])
         row["busy_us"] += event["dur"]
@@ -124,7 +133,7 @@ def stage_floors_us(infer_json: str) -> tuple[dict[str, float], str]:
             f"{row['images']} images, floors at {record['matmul_tflops']:.0f} TFLOP/s")
 
 
-def print_stages(full: list[list[dict]], stages: dict[str, str | None], infer_json: str | None) -> None:
+def print_stages(full: list[list[dict]], stages: dict[tuple[str | None, str], str | None], infer_json: str | None) -> None:
     floors, label = stage_floors_us(infer_json) if infer_json else ({}, "")
     print(f"by model stage{f' ({label})' if label else ''}:")
     per_call = [stage_times(call, stages) for call in full]
@@ -142,7 +151,8 @@ def main(argv=None) -> None:
     parser.add_argument("trace", help="a *.trace.json.gz from jax.profiler")
     parser.add_argument("--call-gap-us", type=float, default=1500.0)
     parser.add_argument("--top", type=int, default=12)
-    parser.add_argument("--hlo", default=None, help="the program's optimised HLO text: times per model stage")
+    parser.add_argument("--hlo", nargs="+", default=None,
+                        help="the programs' optimised HLO texts (one file each): times per model stage")
     parser.add_argument("--infer-json", default=None, help="bench_infer's output: each stage's FLOP floor")
     args = parser.parse_args(argv)
     if args.infer_json and not args.hlo:
@@ -175,12 +185,15 @@ def main(argv=None) -> None:
     for name, us in by_family.most_common(args.top):
         print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{family_count[name]:.0f}")
     if args.hlo:
-        opener = gzip.open if args.hlo.endswith(".gz") else open
-        with opener(args.hlo, "rt") as handle:
-            stages = kernel_stages(handle.read())
-        if not stages:
-            raise ValueError(f"trace_summary: {args.hlo} has no HLO instruction with an op_name "
-                             "(expected the *after_optimizations.txt that --xla_dump_hlo_as_text writes)")
+        stages = {}
+        for path in args.hlo:
+            opener = gzip.open if path.endswith(".gz") else open
+            with opener(path, "rt") as handle:
+                found = kernel_stages(handle.read())
+            if not found:
+                raise ValueError(f"trace_summary: {path} has no HLO instruction with an op_name "
+                                 "(expected the *after_optimizations.txt that --xla_dump_hlo_as_text writes)")
+            stages |= found
         print_stages(full, stages, args.infer_json)
 
 

@@ -145,8 +145,22 @@ def test_trace_summary_attributes_kernels_to_model_stages_through_the_hlo(tmp_pa
         '  ROOT %convert.1 = f32[2]{0} convert(%p), metadata={op_name="jit(predict)/convert_element_type"}',
         '}'])
     stages = trace_summary.kernel_stages(hlo)
-    assert stages == {"loop_add_fusion_3": "dino", "loop_add_fusion_17": "llm", "input_reduce_fusion_2": None,
-                      "concatenate_fusion_1": "VLA glue", "convert_1": "outside the VLA"}
+    assert stages == {(None, "loop_add_fusion_3"): "dino", (None, "loop_add_fusion_17"): "llm",
+                      (None, "input_reduce_fusion_2"): None, (None, "concatenate_fusion_1"): "VLA glue",
+                      (None, "convert_1"): "outside the VLA"}
+    # Serving's programs: the VLA's stage methods, the condition program's FiLM; one kernel name in
+    # two modules is looked up in the module a trace event names.
+    assert trace_summary.stage_of("jit(predict_encode)/VLA.encode/siglip/blocks_3/fc1/dot_general") == "siglip"
+    assert trace_summary.stage_of("jit(predict_decode)/VLA.decode/concatenate") == "VLA glue"
+    assert trace_summary.stage_of("jit(predict_condition)/FusedFiLM/dot_general") == "film"
+    def line(op_name):
+        return f'  %fusion.4 = bf16[2]{{0}} fusion(%p), kind=kLoop, calls=%f, metadata={{op_name="{op_name}"}}'
+    two = {**trace_summary.kernel_stages("HloModule jit_a, x=1\n" + line("jit(a)/VLA.encode/dino/add")),
+           **trace_summary.kernel_stages("HloModule jit_b\n" + line("jit(b)/VLA.decode/llm/add"))}
+    assert two == {("jit_a", "fusion_4"): "dino", ("jit_b", "fusion_4"): "llm"}
+    events = [{"name": "fusion_4", "ts": 0, "dur": 1, "args": {"hlo_module": "jit_b"}},
+              {"name": "fusion_4", "ts": 1, "dur": 2, "args": {"hlo_module": "jit_a"}}]
+    assert list(trace_summary.stage_times(events, two)) == ["llm", "dino"]
 
     def kernel(name, ts, dur):
         return {"ph": "X", "pid": 1, "tid": 7, "name": name, "ts": ts, "dur": dur}

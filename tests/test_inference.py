@@ -26,7 +26,7 @@ def test_predict_equals_the_model_on_host_preprocessed_inputs():
     params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=4, scale=0.05)
     codec = bench_infer.synthetic_codec(config.action_dim)
     observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=0)
-    fast = np.asarray(inference.make_predict(config, codec)(inference.inference_params(params, config), observation))
+    fast = np.asarray(inference.Predict(config, codec)(inference.inference_params(params, config), observation))
     # The training transforms' host normalisation, for the reference.
     host = [transforms.SIGLIP_NORMALIZE(observation["images"]), transforms.DINO_NORMALIZE(observation["images"])]
     batch = {"pixels_siglip": host[0], "pixels_dino": host[1],
@@ -48,8 +48,8 @@ def test_a_scanned_training_layout_predicts_what_the_unrolled_one_does():
     assert "layers" in stacked["llm"] and "layers_0" not in stacked["llm"]
     codec = bench_infer.synthetic_codec(unrolled.action_dim)
     observation = bench_infer.synthetic_observation(unrolled, num_images=1, prompt_length=4, seed=1)
-    reference = inference.make_predict(unrolled, codec)(inference.inference_params(params, unrolled), observation)
-    served = inference.make_predict(scanned, codec)(inference.inference_params(stacked, scanned), observation)
+    reference = inference.Predict(unrolled, codec)(inference.inference_params(params, unrolled), observation)
+    served = inference.Predict(scanned, codec)(inference.inference_params(stacked, scanned), observation)
     np.testing.assert_allclose(np.asarray(served), np.asarray(reference), rtol=1e-5, atol=1e-5)
 
 
@@ -63,3 +63,47 @@ def test_inference_config_unrolls_and_gives_the_vits_the_llms_attention():
     assert not served.llm.scan_layers and served.llm.remat_policy is None
     assert served.llm.attention == served.siglip.attention == served.dino.attention == "cudnn"
     assert dataclasses.replace(served, llm=trained.llm, siglip=trained.siglip, dino=trained.dino) == trained
+
+
+def test_the_prompts_modulations_are_computed_once_per_prompt_and_parameters():
+    """The condition program runs again only for a new prompt or new parameters, and a cached
+    prompt predicts what a fresh Predict does; compiled ahead of time, the same chunks."""
+    config = LORA_TINY
+    params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=6, scale=0.05)
+    codec = bench_infer.synthetic_codec(config.action_dim)
+    served = inference.inference_params(params, config)
+    assert tuple(served) == inference.STAGES
+    first = bench_infer.synthetic_observation(config, num_images=2, prompt_length=4, seed=0)
+    second = {**first, "tokens": bench_infer.synthetic_observation(config, 2, 4, seed=1)["tokens"]}
+    predict = inference.Predict(config, codec)
+    runs = []
+    condition = predict.programs["condition"]
+    predict.programs["condition"] = lambda *args: runs.append(1) or condition(*args)
+    chunks = [np.asarray(predict(served, obs)) for obs in (first, first, second, first)]
+    assert len(runs) == 3  # first, (cached), second, first again
+    np.testing.assert_array_equal(chunks[0], chunks[1])
+    np.testing.assert_array_equal(chunks[0], chunks[3])
+    assert not np.allclose(chunks[0], chunks[2], atol=1e-4)  # FiLM reads the prompt
+    np.testing.assert_allclose(chunks[2], np.asarray(inference.Predict(config, codec)(served, second)), rtol=1e-6, atol=1e-6)
+    other = inference.inference_params(jax.tree.map(lambda x: 1.1 * x, params), config)
+    np.asarray(predict(other, first))
+    assert len(runs) == 4  # new parameters, same prompt: computed again
+    compiled = inference.Predict(config, codec).compile(served, first)
+    np.testing.assert_allclose(np.asarray(compiled(served, second)), chunks[2], rtol=1e-6, atol=1e-6)
+
+
+def test_a_model_without_film_serves_without_the_condition_program():
+    config = dataclasses.replace(LORA_TINY, film=False)
+    params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=7, scale=0.05)
+    codec = bench_infer.synthetic_codec(config.action_dim)
+    served = inference.inference_params(params, config)
+    assert tuple(served) == ("encode", "decode")
+    observation = bench_infer.synthetic_observation(config, num_images=1, prompt_length=4, seed=2)
+    batch = {"pixels_siglip": transforms.SIGLIP_NORMALIZE(observation["images"]),
+             "pixels_dino": transforms.DINO_NORMALIZE(observation["images"]),
+             "tokens": observation["tokens"], "token_mask": observation["token_mask"],
+             "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
+    outputs, _ = vla.apply(params, batch, config, train=False, hand_head=False)
+    reference = codec.decode(outputs["actions"], observation["proprio"][:, -1])
+    np.testing.assert_allclose(np.asarray(inference.Predict(config, codec)(served, observation)), np.asarray(reference),
+                               rtol=1e-4, atol=1e-4)

@@ -86,7 +86,7 @@ class ObservationTransform:
         return {"tokens": tokens, "token_mask": mask}
 
     def model_inputs(self, images, prompts, proprio) -> dict[str, np.ndarray]:
-        """W observations -> the fast inference path's inputs (`vla_jax.models.inference.make_predict`):
+        """W observations -> the fast inference path's inputs (`vla_jax.models.inference.Predict`):
         "images" uint8 [W, N, R, R, 3] (normalised per encoder on the device), "tokens" int32 and
         "token_mask" bool [W, L], "proprio" float32 [W, H, 23]. images: W lists of N uint8 images,
         prompts: W strings, proprio: raw states [W, H, 23]."""

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 from flax import traverse_util
 
-# Where `fuse_film` puts a ViT's fused modulation (`fused_modulations`): the ViT's own "film" subtree.
+# Where `fuse_film` puts a ViT's fused modulation (`FusedFiLM`'s parameters): the ViT's own "film" subtree.
 FUSED_FILM = "film"
 
 
@@ -46,13 +46,24 @@ def modulate(x: jax.Array, gamma: jax.Array, beta: jax.Array) -> jax.Array:
     return x * (1 + gamma.astype(x.dtype)[:, None, :]) + beta.astype(x.dtype)[:, None, :]
 
 
-def fused_modulations(condition: jax.Array, depth: int, width: int, dtype: Any) -> jax.Array:
+class FusedFiLM(nn.Module):
     """Every block's modulation in one product: a condition [B, C] -> [B, depth, 2, D] (gamma,
     beta), the serving layout `fuse_film` builds (one matrix product and two argument buffers
-    instead of 2 x depth of each). Call it inside a ViT's compact method: its Dense is the ViT's
-    `film` submodule."""
-    out = nn.Dense(depth * 2 * width, kernel_init=nn.initializers.zeros, dtype=dtype, name=FUSED_FILM)(condition)
-    return out.reshape(condition.shape[0], depth, 2, width)
+    instead of 2 x depth of each). Its parameters are an nn.Dense's (`kernel` [C, depth x 2 x D],
+    `bias`); a ViT holds it as its `film` submodule, and serving runs it on its own, once per
+    prompt (`vla_jax.models.inference`)."""
+
+    depth: int
+    width: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, condition: jax.Array) -> jax.Array:
+        features = self.depth * 2 * self.width
+        kernel = self.param("kernel", nn.initializers.zeros, (condition.shape[-1], features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros, (features,), jnp.float32)
+        out = jnp.dot(condition.astype(self.dtype), kernel.astype(self.dtype)) + bias.astype(self.dtype)
+        return out.reshape(condition.shape[0], self.depth, 2, self.width)
 
 
 def fuse_film(vit_params: dict) -> dict:

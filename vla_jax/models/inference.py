@@ -36,7 +36,9 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 from typing import Any, Callable, Mapping
 
 import jax
@@ -47,7 +49,7 @@ from vla_jax.actions.codec import ActionCodec
 # The training transforms' per-encoder normalisations, applied here on the device.
 from vla_jax.data.transforms import IMAGENET_MEAN, IMAGENET_STD, SIGLIP_MEAN, SIGLIP_STD
 from vla_jax.models import vla
-from vla_jax.models.film import fuse_film
+from vla_jax.models.film import FUSED_FILM, FusedFiLM, fuse_film
 from vla_jax.models.llama import fuse_projections, to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
@@ -77,18 +79,31 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 
-def inference_params(params: dict, config: vla.VLAConfig) -> PackedTree:
-    """The tree `predict` runs on: LoRA merged, no hand head, every floating leaf in the config's
-    activation dtype, unrolled LLM layers with fused projections, fused FiLM, zero-widened ViT
-    MLPs, vectors packed. `params` in `config`'s layout."""
+# The serving programs, in call order; each gets its own parameter subtree (`inference_params`).
+STAGES = ("condition", "encode", "decode")
+
+
+def inference_params(params: dict, config: vla.VLAConfig) -> dict[str, PackedTree]:
+    """The trees `Predict` runs on, one per program of `STAGES`: LoRA merged, no hand head,
+    every floating leaf in the config's activation dtype, unrolled LLM layers with fused
+    projections, fused FiLM, zero-widened ViT MLPs, vectors packed. "condition" (the token
+    embedding and each ViT's fused FiLM) is absent for a model without FiLM. `params` in `config`'s
+    layout."""
     dtype = jnp.dtype(config.dtype)
     merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
     merged = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
-    merged["llm"] = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
+    llm = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
     serving = inference_config(config)
-    for name in ("siglip", "dino"):
-        merged[name] = pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim)
-    return pack(merged)
+    vits = {name: pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim) for name in ("siglip", "dino")}
+    stages = {
+        "encode": pack({**{name: {k: v for k, v in vit.items() if k != FUSED_FILM} for name, vit in vits.items()},
+                        "projector": merged["projector"]}),
+        "decode": pack({"llm": llm, "proprio_projector": merged["proprio_projector"], "action_head": merged["action_head"]}),
+    }
+    if config.film:
+        stages["condition"] = pack({"llm": {"embed_tokens": llm["embed_tokens"]},
+                                    **{name: {FUSED_FILM: vit[FUSED_FILM]} for name, vit in vits.items()}})
+    return {stage: stages[stage] for stage in STAGES if stage in stages}
 
 
 def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
@@ -97,36 +112,96 @@ def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
     return images.astype(jnp.float32) * (1.0 / (255.0 * std)) - mean / std
 
 
-def make_predict(config: vla.VLAConfig, codec: ActionCodec, compiler_options: Mapping[str, Any] | None = None,
-                 ) -> Callable[[PackedTree, Mapping[str, jax.Array]], jax.Array]:
-    """jit(predict)(params, observation) -> float32 [B, K, 23] raw actions.
+def predict_condition(params: PackedTree, tokens: jax.Array, token_mask: jax.Array, *, config: vla.VLAConfig) -> dict:
+    """The prompt -> each ViT's FiLM modulations {"siglip", "dino": [B, depth, 2, width]}."""
+    tree = params.unpack()
+    condition = vla.VLA(config).apply({"params": tree}, tokens, token_mask, method=vla.VLA.film_condition)
+    dtype = jnp.dtype(config.dtype)
+    return {name: FusedFiLM(vit.depth, vit.width, dtype).apply({"params": tree[name][FUSED_FILM]}, condition)
+            for name, vit in (("siglip", config.siglip), ("dino", config.dino))}
 
-    `compiler_options`: further XLA debug options for this program (on GPUs on top of
-    `GPU_COMPILER_OPTIONS`), e.g. {"xla_gpu_graph_enable_concurrent_region": True}.
+
+def predict_encode(params: PackedTree, images: jax.Array, modulations: dict | None, *, config: vla.VLAConfig) -> jax.Array:
+    """uint8 images [B, N, R, R, 3] (+ the prompt's modulations) -> the projected patch tokens [B, N * P, D]."""
+    if images.dtype != jnp.uint8 or images.shape[-3:] != (config.image_size, config.image_size, 3):
+        raise ValueError(f"predict: images must be uint8 [B, N, {config.image_size}, {config.image_size}, 3], "
+                         f"got {images.dtype} {images.shape}")
+    encoded = vla.VLA(config).apply(
+        {"params": params.unpack()}, normalize_pixels(images, SIGLIP_MEAN, SIGLIP_STD),
+        normalize_pixels(images, IMAGENET_MEAN, IMAGENET_STD), modulations=modulations, method=vla.VLA.encode)
+    return encoded["patches"]
+
+
+def predict_decode(params: PackedTree, patches: jax.Array, tokens: jax.Array, token_mask: jax.Array,
+                   proprio: jax.Array, *, config: vla.VLAConfig, codec: ActionCodec) -> jax.Array:
+    """Patch tokens, the prompt and raw proprio [B, H, 23] -> the decoded raw chunk [B, K, 23]."""
+    outputs, _ = vla.VLA(config).apply({"params": params.unpack()}, patches, tokens, token_mask, proprio,
+                                       hand_head=False, method=vla.VLA.decode)
+    return codec.decode(outputs["actions"], proprio[:, -1].astype(jnp.float32))
+
+
+class Predict:
+    """predict(params, observation) -> float32 [B, K, 23] raw actions, from `inference_params`' trees.
 
     observation: "images" uint8 [B, N, R, R, 3] (already at the model's resolution R, cameras in
     the model's order), "tokens" int32 [B, L] and "token_mask" bool [B, L] (the tokenised prompt),
-    "proprio" float32 [B, H, 23] raw states, oldest first. `params` from `inference_params`.
+    "proprio" float32 [B, H, 23] raw states, oldest first.
+
+    Three compiled programs (`STAGES`), dispatched back to back with no host synchronisation:
+    "condition" (the prompt -> every ViT block's FiLM modulation; run only when the prompt or the
+    parameters differ from the previous call's: a collaborator's instruction holds for a whole
+    episode), "encode" (pixels -> projected patch tokens) and "decode" (LLM, action head, codec
+    decode). While the GPU runs the encoders the host prepares the decoder's launch, which a single
+    program makes the GPU wait for.
+
+    `compiler_options`: further XLA debug options for these programs (on GPUs on top of
+    `GPU_COMPILER_OPTIONS`), e.g. {"xla_gpu_graph_enable_concurrent_region": True}.
     """
-    if codec.dim != config.action_dim:
-        raise ValueError(f"make_predict: the codec decodes {codec.dim}-D actions, the model predicts {config.action_dim}")
-    config = inference_config(config)
 
-    def predict(params, observation):
-        images = observation["images"]
-        if images.dtype != jnp.uint8 or images.shape[-3:] != (config.image_size, config.image_size, 3):
-            raise ValueError(f"predict: images must be uint8 [B, N, {config.image_size}, {config.image_size}, 3], "
-                             f"got {images.dtype} {images.shape}")
-        batch = {
-            "pixels_siglip": normalize_pixels(images, SIGLIP_MEAN, SIGLIP_STD),
-            "pixels_dino": normalize_pixels(images, IMAGENET_MEAN, IMAGENET_STD),
-            "tokens": observation["tokens"], "token_mask": observation["token_mask"],
-            "proprio": observation["proprio"],
-            "proprio_pad": jnp.zeros(observation["proprio"].shape[:2], bool),
+    def __init__(self, config: vla.VLAConfig, codec: ActionCodec, compiler_options: Mapping[str, Any] | None = None):
+        if codec.dim != config.action_dim:
+            raise ValueError(f"Predict: the codec decodes {codec.dim}-D actions, the model predicts {config.action_dim}")
+        self.config = inference_config(config)
+        options = {**(GPU_COMPILER_OPTIONS if jax.default_backend() == "gpu" else {}), **(compiler_options or {})}
+        jit = functools.partial(jax.jit, compiler_options=options or None)
+        self.programs = {
+            "condition": jit(functools.partial(predict_condition, config=self.config)),
+            "encode": jit(functools.partial(predict_encode, config=self.config)),
+            "decode": jit(functools.partial(predict_decode, config=self.config, codec=codec)),
         }
-        outputs, _ = vla.apply(params.unpack(), batch, config, train=False, hand_head=False)
-        state = observation["proprio"][:, -1].astype(jnp.float32)
-        return codec.decode(outputs["actions"], state)
+        self._prompt = None  # (the condition tree, host tokens, host mask, their modulations)
 
-    options = {**(GPU_COMPILER_OPTIONS if jax.default_backend() == "gpu" else {}), **(compiler_options or {})}
-    return jax.jit(predict, compiler_options=options or None)
+    def modulations(self, params: Mapping[str, PackedTree], tokens, token_mask) -> dict | None:
+        """The prompt's FiLM modulations, computed again only for a new prompt or new parameters."""
+        if "condition" not in params:
+            return None
+        host_tokens, host_mask = np.asarray(tokens), np.asarray(token_mask)
+        cached = self._prompt
+        if (cached is None or cached[0] is not params["condition"] or not np.array_equal(cached[1], host_tokens)
+                or not np.array_equal(cached[2], host_mask)):
+            cached = (params["condition"], host_tokens, host_mask,
+                      self.programs["condition"](params["condition"], tokens, token_mask))
+            self._prompt = cached
+        return cached[3]
+
+    def __call__(self, params: Mapping[str, PackedTree], observation: Mapping[str, jax.Array]) -> jax.Array:
+        tokens, token_mask = observation["tokens"], observation["token_mask"]
+        modulations = self.modulations(params, tokens, token_mask)
+        patches = self.programs["encode"](params["encode"], observation["images"], modulations)
+        return self.programs["decode"](params["decode"], patches, tokens, token_mask, observation["proprio"])
+
+    def compile(self, params: Mapping[str, PackedTree], observation: Mapping[str, jax.Array]) -> "Predict":
+        """A Predict whose programs are compiled ahead of time for these parameters' and this
+        observation's shapes (jax.stages.Compiled, which refuse other shapes)."""
+        tokens, token_mask = observation["tokens"], observation["token_mask"]
+        args = {"condition": (params.get("condition"), tokens, token_mask)}
+        modulations = (jax.eval_shape(self.programs["condition"], *args["condition"]) if "condition" in params else None)
+        args["encode"] = (params["encode"], observation["images"], modulations)
+        patches = jax.eval_shape(self.programs["encode"], *args["encode"])
+        args["decode"] = (params["decode"], patches, tokens, token_mask, observation["proprio"])
+        compiled = copy.copy(self)
+        compiled._prompt = None
+        compiled.programs = {stage: self.programs[stage].lower(*args[stage]).compile()
+                             for stage in STAGES if stage in params}
+        return compiled
+

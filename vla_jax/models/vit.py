@@ -24,7 +24,7 @@ import jax.numpy as jnp
 from flax import traverse_util
 
 from vla_jax.models.activations import gelu
-from vla_jax.models.film import FiLM, fused_modulations, modulate
+from vla_jax.models.film import FUSED_FILM, FiLM, FusedFiLM, modulate
 from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
 
 
@@ -46,7 +46,7 @@ class ViTConfig:
     # the ViTs' 261-token forward, but its backward (needed whenever a gradient passes through the
     # ViT, as in LoRA/FiLM training) rejects that length (jax 0.11.2, H100): train with "xla" here.
     attention: str | None = None
-    # Every block's FiLM gamma and beta from one product (`film.fused_modulations`, built from trained
+    # Every block's FiLM gamma and beta from one product (`film.FusedFiLM`, built from trained
     # weights by `film.fuse_film`): the serving layout.
     fused_film: bool = False
 
@@ -173,7 +173,11 @@ class ViTBlock(nn.Module):
 
 
 class ViT(nn.Module):
-    """[B, R, R, 3] normalised pixels (+ optional [B, C] FiLM condition) -> [B, P, D] patch features."""
+    """[B, R, R, 3] normalised pixels + FiLM input -> [B, P, D] patch features.
+
+    With `use_film` the FiLM input is the [B, C] prompt `condition`, or under `fused_film` either
+    that or every block's `modulations` [B, depth, 2, D] computed beforehand (`film.FusedFiLM` on
+    this ViT's `film` parameters: serving computes them once per prompt)."""
 
     config: ViTConfig
     lora: LoRAConfig
@@ -181,11 +185,14 @@ class ViT(nn.Module):
     dtype: Any = jnp.float32
 
     @nn.compact
-    def __call__(self, pixels: jax.Array, condition: jax.Array | None = None) -> jax.Array:
+    def __call__(self, pixels: jax.Array, condition: jax.Array | None = None,
+                 modulations: jax.Array | None = None) -> jax.Array:
         cfg = self.config
         if pixels.shape[1:] != (cfg.image_size, cfg.image_size, 3):
             raise ValueError(f"ViT: pixels of shape {pixels.shape}, expected [B, {cfg.image_size}, {cfg.image_size}, 3]")
-        if self.use_film and condition is None:
+        if modulations is not None and not (self.use_film and cfg.fused_film):
+            raise ValueError("ViT: precomputed modulations need use_film and config.fused_film")
+        if self.use_film and condition is None and modulations is None:
             raise ValueError("ViT: use_film is on but no prompt condition was given")
         # Not a LoRA Dense: PEFT's "all-linear" adapters leave the patch embedding (a Conv2d) alone.
         x = PatchEmbed(cfg.width, cfg.patch, self.dtype, name="patch_embed")(pixels)
@@ -202,9 +209,10 @@ class ViT(nn.Module):
         x = jnp.concatenate(prefix + [x], axis=1)
         feature_index = cfg.feature_block % cfg.depth
         features = None
-        modulations = None
-        if self.use_film and cfg.fused_film:
-            modulations = fused_modulations(condition, cfg.depth, cfg.width, self.dtype)
+        if self.use_film and cfg.fused_film and modulations is None:
+            modulations = FusedFiLM(cfg.depth, cfg.width, self.dtype, name=FUSED_FILM)(condition)
+        if modulations is not None and modulations.shape != (b, cfg.depth, 2, cfg.width):
+            raise ValueError(f"ViT: modulations of shape {modulations.shape}, expected [{b}, {cfg.depth}, 2, {cfg.width}]")
         for i in range(cfg.depth):
             modulation = None if modulations is None else modulations[:, i]
             x = ViTBlock(cfg, self.lora, self.use_film, self.dtype, name=f"blocks_{i}")(x, condition, modulation)

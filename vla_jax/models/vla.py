@@ -90,53 +90,87 @@ def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_token
 
 
 class VLA(nn.Module):
+    """The model. `__call__` runs it whole; its stages are methods of their own, so serving can
+    compile them apart (`vla_jax.models.inference`): `film_condition` (the prompt -> FiLM's
+    condition), `encode` (images -> the projected patch tokens) and `decode` (patch tokens, prompt
+    and proprio -> the heads' outputs)."""
+
     config: VLAConfig
 
-    @nn.compact
-    def __call__(self, batch: Mapping[str, jax.Array], hand_head: bool):
+    def setup(self):
+        cfg = self.config
+        dtype = jnp.dtype(cfg.dtype)
+        self.llm = Llama(cfg.llm, cfg.lora, dtype=dtype)
+        self.siglip = ViT(cfg.siglip, cfg.lora, use_film=cfg.film, dtype=dtype)
+        self.dino = ViT(cfg.dino, cfg.lora, use_film=cfg.film, dtype=dtype)
+        self.projector = VisionProjector(cfg.llm.width, cfg.lora, dtype=dtype)
+        self.proprio_projector = ProprioProjector(cfg.llm.width, dtype=dtype)
+        self.action_head = ActionHead(cfg.chunk, cfg.action_dim, cfg.head_hidden, dtype=dtype)
+        self.hand_head = HandHead(cfg.head_hidden, dtype=dtype)
+
+    def film_condition(self, tokens: jax.Array, token_mask: jax.Array) -> jax.Array:
+        """[B, L] prompt -> [B, C] FiLM's condition: the mean of its real tokens' input embeddings."""
+        return prompt_condition(self.llm.embed(tokens), token_mask)
+
+    def encode(self, pixels_siglip: jax.Array, pixels_dino: jax.Array, condition: jax.Array | None = None,
+               modulations: Mapping[str, jax.Array] | None = None) -> dict:
+        """[B, N, R, R, 3] normalised pixels per encoder -> "patches" [B, N * P, D] (the projected
+        tokens), "siglip" / "dino" [B, N, P, width] (the encoders' features). FiLM reads the [B, C]
+        `condition`, or under `fused_film` each ViT's precomputed `modulations` [B, depth, 2, width]."""
+        cfg = self.config
+        b, n = pixels_siglip.shape[:2]
+        if cfg.film and condition is None and modulations is None:
+            raise ValueError("VLA.encode: the model has FiLM; pass the prompt's condition or the modulations")
+        per_image = functools.partial(jnp.repeat, repeats=n, axis=0)  # [B, ...] -> [B * N, ...]
+
+        def run(vit, pixels, name):
+            flat = pixels.reshape((b * n,) + pixels.shape[2:])
+            if modulations is not None:
+                return vit(flat, modulations=per_image(modulations[name]))
+            return vit(flat, None if condition is None else per_image(condition))
+
+        siglip = run(self.siglip, pixels_siglip, "siglip")
+        dino = run(self.dino, pixels_dino, "dino")
+        # OpenVLA fuses DINOv2 first, then SigLIP, along channels.
+        p = cfg.siglip.num_patches
+        patches = self.projector(jnp.concatenate([dino, siglip], axis=-1)).reshape(b, n * p, -1)
+        return {"patches": patches, "siglip": siglip.reshape(b, n, p, -1), "dino": dino.reshape(b, n, p, -1)}
+
+    def decode(self, patches: jax.Array, tokens: jax.Array, token_mask: jax.Array, proprio: jax.Array,
+               hand_head: bool) -> tuple[dict, dict]:
+        """[B, N * P, D] patch tokens, the [B, L] prompt and [B, H, 23] raw proprio -> (outputs, aux)
+        of the LLM's one pass (module docstring), without the encoders' entries."""
         cfg = self.config
         if hand_head and cfg.llm.last_layer_queries is not None:
             raise ValueError("VLA: the hand head reads the camera tokens' last hidden states, which "
                              f"llm.last_layer_queries={cfg.llm.last_layer_queries} leaves out; run it with hand_head=False")
         dtype = jnp.dtype(cfg.dtype)
-        b, n = batch["pixels_siglip"].shape[:2]
-        p = cfg.siglip.num_patches
-        llm = Llama(cfg.llm, cfg.lora, dtype=dtype, name="llm")
-        prompt = llm.embed(batch["tokens"])
-        condition = None
-        if cfg.film:
-            condition = jnp.repeat(prompt_condition(prompt, batch["token_mask"]), n, axis=0)
-
-        def encode(key, vit_config, name):
-            pixels = batch[key].reshape((b * n,) + batch[key].shape[2:])
-            return ViT(vit_config, cfg.lora, use_film=cfg.film, dtype=dtype, name=name)(pixels, condition)
-
-        siglip = encode("pixels_siglip", cfg.siglip, "siglip")
-        dino = encode("pixels_dino", cfg.dino, "dino")
-        # OpenVLA fuses DINOv2 first, then SigLIP, along channels.
-        fused = jnp.concatenate([dino, siglip], axis=-1)
-        patches = VisionProjector(cfg.llm.width, cfg.lora, dtype=dtype, name="projector")(fused).reshape(b, n * p, -1)
-        proprio = ProprioProjector(cfg.llm.width, dtype=dtype, name="proprio_projector")(
-            proprio_features(batch["proprio"], cfg.proprio_norm))
-        bos = llm.embed(jnp.full((b, 1), cfg.bos_id, jnp.int32))
+        b, p = patches.shape[0], cfg.siglip.num_patches
+        n = patches.shape[1] // p
+        proprio_tokens = self.proprio_projector(proprio_features(proprio, cfg.proprio_norm))
+        bos = self.llm.embed(jnp.full((b, 1), cfg.bos_id, jnp.int32))
         actions_in = jnp.zeros((b, cfg.num_action_tokens, cfg.llm.width), dtype)
-        sequence = jnp.concatenate([bos, patches, proprio.astype(dtype), prompt, actions_in], axis=1)
-        positions, mask = attention_layout(batch["token_mask"], 1 + n * p + 1, cfg.num_action_tokens)
-        hidden = llm(sequence, positions, mask)
+        sequence = jnp.concatenate([bos, patches, proprio_tokens.astype(dtype), self.llm.embed(tokens), actions_in], axis=1)
+        positions, mask = attention_layout(token_mask, 1 + n * p + 1, cfg.num_action_tokens)
+        hidden = self.llm(sequence, positions, mask)
         action_hidden = hidden[:, -cfg.num_action_tokens:]
-        outputs = {"actions": ActionHead(cfg.chunk, cfg.action_dim, cfg.head_hidden, dtype=dtype, name="action_head")(action_hidden)}
+        outputs = {"actions": self.action_head(action_hidden)}
         aux = {
-            "siglip/patches": siglip.reshape(b, n, p, -1),
-            "dino/patches": dino.reshape(b, n, p, -1),
-            "projector/patches": patches,
             "llm/hidden": hidden,  # [B, T, D]; the action block's only under llm.last_layer_queries
             "llm/action_hidden": action_hidden,
         }
         if hand_head:
             camera_hidden = jnp.mean(hidden[:, 1:1 + n * p].reshape(b, n, p, -1).astype(jnp.float32), axis=2)
-            keypoints, target_logits = HandHead(cfg.head_hidden, dtype=dtype, name="hand_head")(
-                camera_hidden.astype(dtype), action_hidden)
+            keypoints, target_logits = self.hand_head(camera_hidden.astype(dtype), action_hidden)
             outputs |= {"hand_keypoints": keypoints, "target_logits": target_logits}
+        return outputs, aux
+
+    def __call__(self, batch: Mapping[str, jax.Array], hand_head: bool):
+        condition = self.film_condition(batch["tokens"], batch["token_mask"]) if self.config.film else None
+        encoded = self.encode(batch["pixels_siglip"], batch["pixels_dino"], condition)
+        outputs, aux = self.decode(encoded["patches"], batch["tokens"], batch["token_mask"], batch["proprio"], hand_head)
+        aux = {"siglip/patches": encoded["siglip"], "dino/patches": encoded["dino"],
+               "projector/patches": encoded["patches"], **aux}
         return outputs, aux
 
 

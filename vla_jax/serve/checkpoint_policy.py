@@ -4,11 +4,12 @@ The three stages do what training did, in order (docs/ARCHITECTURE.md, Policy):
   preprocess  the shared ``vla_jax.data.transforms.ObservationTransform``'s resize (uint8, the
               model's resolution) and tokenisation (the training prompt length), padded along W
               to a power of two so a handful of compiled shapes serve any number of worlds;
-  model       ``vla_jax.models.inference.make_predict``: one compiled program from uint8 images to
-              raw 23-D chunks - the per-encoder normalisation on the device, LoRA merged once at
+  model       ``vla_jax.models.inference.Predict``: compiled programs from uint8 images to raw
+              23-D chunks - the prompt's FiLM modulations computed once per prompt, the
+              per-encoder normalisation on the device, LoRA merged once at
               load time (exact up to rounding), no hand head, unrolled LLM layers, and the
               checkpoint's ``ActionCodec`` (dataset statistics, PCA) decoding relative to the
-              current state ``proprio[:, -1]`` inside the same program;
+              current state ``proprio[:, -1]`` inside the decoder's program;
   decode      drops the padding worlds and returns host float32.
 """
 
@@ -26,7 +27,7 @@ from vla_jax.data.tokenizer import load_tokenizer
 from vla_jax.data.transforms import ObservationTransform
 from vla_jax.experiment.config import RunConfig
 from vla_jax.models import vla
-from vla_jax.models.inference import inference_params, make_predict
+from vla_jax.models.inference import Predict, inference_params
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.serve import protocol
 from vla_jax.train.checkpoint import Checkpointer
@@ -78,7 +79,7 @@ class CheckpointPolicy:
         self.params = jax.device_put(inference_params(params, model_config))
         self.transform = transform
         self.cameras = tuple(cameras)
-        self._predict = make_predict(model_config, codec)
+        self._predict = Predict(model_config, codec)
         self.spec = protocol.PolicySpec(
             cameras=self.cameras,
             image_size=model_config.image_size,
@@ -87,7 +88,8 @@ class CheckpointPolicy:
             action_dim=23,
             prompts=tuple(prompts),
             model_size=model_size,
-            n_params=int(sum(x.size for x in jax.tree.leaves(self.params))),
+            # The programs share the token embedding: count each array once.
+            n_params=int(sum(x.size for x in {id(x): x for x in jax.tree.leaves(self.params)}.values())),
         )
 
     @classmethod
