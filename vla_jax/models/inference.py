@@ -1,4 +1,4 @@
-"""The fast inference path: observation -> decoded raw action chunk in one compiled program.
+"""The fast inference path: observation -> decoded raw action chunk (`Predict`, three compiled programs).
 
 Array letters: B batch, N images, R image side, L prompt length, H proprio history, K chunk,
 A action dim.
@@ -26,7 +26,7 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
 - images travel to the device as uint8 (a quarter of the bytes of float32, and one copy instead
   of one per encoder) and are normalised on the device, fused into the patch embeddings;
 - the hand head (a training-time auxiliary) is neither run nor passed, and the action codec's
-  decode runs inside the same program, so one call returns the raw 23-D chunk with no further
+  decode runs inside the decoder's program, so a call returns the raw 23-D chunk with no further
   device round trip;
 - the tree's 0-/1-D leaves travel as one buffer per dtype (`vla_jax.models.packing`): the host
   hands the call 547 buffers instead of 1,220 (351 with the fused layouts above);
