@@ -85,9 +85,15 @@ def test_the_prompts_modulations_are_computed_once_per_prompt_and_parameters():
     np.testing.assert_array_equal(chunks[0], chunks[3])
     assert not np.allclose(chunks[0], chunks[2], atol=1e-4)  # FiLM reads the prompt
     np.testing.assert_allclose(chunks[2], np.asarray(inference.Predict(config, codec)(served, second)), rtol=1e-6, atol=1e-6)
+    np.asarray(predict(served, second))
+    refilled = {**first, "tokens": first["tokens"].copy()}
+    np.asarray(predict(served, refilled))  # computed for these tokens
+    refilled["tokens"][:] = second["tokens"]  # the caller's own array, refilled in place
+    np.testing.assert_array_equal(np.asarray(predict(served, refilled)), chunks[2])
+    assert len(runs) == 6
     other = inference.inference_params(jax.tree.map(lambda x: 1.1 * x, params), config)
-    np.asarray(predict(other, first))
-    assert len(runs) == 4  # new parameters, same prompt: computed again
+    np.asarray(predict(other, second))
+    assert len(runs) == 7  # new parameters, same prompt: computed again
     compiled = inference.Predict(config, codec).compile(served, first)
     np.testing.assert_allclose(np.asarray(compiled(served, second)), chunks[2], rtol=1e-6, atol=1e-6)
 

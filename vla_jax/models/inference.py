@@ -175,7 +175,8 @@ class Predict:
         """The prompt's FiLM modulations, computed again only for a new prompt or new parameters."""
         if "condition" not in params:
             return None
-        host_tokens, host_mask = np.asarray(tokens), np.asarray(token_mask)
+        # Copies: a caller refilling its own arrays in place must not leave a stale entry behind.
+        host_tokens, host_mask = np.array(tokens, copy=True), np.array(token_mask, copy=True)
         cached = self._prompt
         if (cached is None or cached[0] is not params["condition"] or not np.array_equal(cached[1], host_tokens)
                 or not np.array_equal(cached[2], host_mask)):
