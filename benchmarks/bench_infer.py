@@ -171,7 +171,7 @@ def main(argv=None) -> dict:
                           "profile_images": args.profile_images if args.profile else None,
                           "matmul_tflops": rate, "matmul_tflops_float32_output": rate_float32_output,
                           "param_build_s": build_s,
-                          "params": int(sum(x.size for x in {id(x): x for x in jax.tree.leaves(params)}.values())),
+                          "params": inference.serving_param_count(params),
                           "argument_buffers": {stage: len(jax.tree.leaves(tree)) for stage, tree in params.items()}})
     record["results"] = []
     for n in args.images:

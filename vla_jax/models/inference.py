@@ -106,6 +106,12 @@ def inference_params(params: dict, config: vla.VLAConfig) -> dict[str, PackedTre
     return {stage: stages[stage] for stage in STAGES if stage in stages}
 
 
+def serving_param_count(trees: Mapping[str, PackedTree]) -> int:
+    """The parameters `inference_params`' trees hold, each array counted once (the condition and
+    decode programs share the token embedding)."""
+    return int(sum(x.size for x in {id(x): x for x in jax.tree.leaves(trees)}.values()))
+
+
 def normalize_pixels(images: jax.Array, mean, std) -> jax.Array:
     """uint8 [..., 3] -> float32 (x / 255 - mean) / std, per channel."""
     mean, std = np.asarray(mean, np.float32), np.asarray(std, np.float32)

@@ -193,7 +193,7 @@ class ViT(nn.Module):
         if modulations is not None and not (self.use_film and cfg.fused_film):
             raise ValueError("ViT: precomputed modulations need use_film and config.fused_film")
         if self.use_film and condition is None and modulations is None:
-            raise ValueError("ViT: use_film is on but no prompt condition was given")
+            raise ValueError("ViT: use_film is on but neither a prompt condition nor modulations were given")
         # Not a LoRA Dense: PEFT's "all-linear" adapters leave the patch embedding (a Conv2d) alone.
         x = PatchEmbed(cfg.width, cfg.patch, self.dtype, name="patch_embed")(pixels)
         b = x.shape[0]

@@ -119,8 +119,6 @@ class VLA(nn.Module):
         `condition`, or under `fused_film` each ViT's precomputed `modulations` [B, depth, 2, width]."""
         cfg = self.config
         b, n = pixels_siglip.shape[:2]
-        if cfg.film and condition is None and modulations is None:
-            raise ValueError("VLA.encode: the model has FiLM; pass the prompt's condition or the modulations")
         per_image = functools.partial(jnp.repeat, repeats=n, axis=0)  # [B, ...] -> [B * N, ...]
 
         def run(vit, pixels, name):

@@ -27,7 +27,7 @@ from vla_jax.data.tokenizer import load_tokenizer
 from vla_jax.data.transforms import ObservationTransform
 from vla_jax.experiment.config import RunConfig
 from vla_jax.models import vla
-from vla_jax.models.inference import Predict, inference_params
+from vla_jax.models.inference import Predict, inference_params, serving_param_count
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.serve import protocol
 from vla_jax.train.checkpoint import Checkpointer
@@ -88,8 +88,7 @@ class CheckpointPolicy:
             action_dim=23,
             prompts=tuple(prompts),
             model_size=model_size,
-            # The programs share the token embedding: count each array once.
-            n_params=int(sum(x.size for x in {id(x): x for x in jax.tree.leaves(self.params)}.values())),
+            n_params=serving_param_count(self.params),
         )
 
     @classmethod
