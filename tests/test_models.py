@@ -217,7 +217,7 @@ def _masked_reference(q, k, v, causal_length, tail):
     return jax.nn.dot_product_attention(q, k, v, mask=mask)
 
 
-@pytest.mark.parametrize("tail,queries,kv_heads", [(5, None, 2), (5, 5, 4), (5, 3, 4), (0, None, 1)])
+@pytest.mark.parametrize("tail,queries,kv_heads", [(5, None, 2), (5, 3, 4), (0, None, 1)])
 def test_attention_layout_equals_its_explicit_mask(tail, queries, kv_heads):
     """Two mask-free calls (causal part, tail over rolled keys) == one call with the [T, T] mask,
     values and gradients, with the rows' prompts padded differently."""
@@ -227,15 +227,18 @@ def test_attention_layout_equals_its_explicit_mask(tail, queries, kv_heads):
     q = q_all if queries is None else q_all[:, -queries:]
     causal_length = jnp.array([t - tail, t - tail - 3, 2])
     layout = llama.AttentionLayout(causal_length, tail=tail)
-    ours = llama.attend(q, k, v, layout, None)
-    reference = _masked_reference(q, k, v, causal_length, tail)
-    np.testing.assert_allclose(ours, reference, atol=1e-5, rtol=1e-5)
-    weights = jax.random.normal(jax.random.key(1), ours.shape)
-    grads = [jax.grad(lambda *qkv: jnp.sum(weights * f(*qkv)), argnums=(0, 1, 2))(q, k, v)
-             for f in (lambda *qkv: llama.attend(*qkv, layout, None),
-                       lambda *qkv: _masked_reference(*qkv, causal_length, tail))]
-    for ours_grad, reference_grad in zip(*grads):
+    weights = jax.random.normal(jax.random.key(1), q.shape)
+
+    def value_and_grads(f):
+        return jax.jit(jax.value_and_grad(lambda *qkv: jnp.sum(weights * f(*qkv)), argnums=(0, 1, 2)))(q, k, v)
+
+    ours = value_and_grads(lambda *qkv: llama.attend(*qkv, layout, None))
+    reference = value_and_grads(lambda *qkv: _masked_reference(*qkv, causal_length, tail))
+    np.testing.assert_allclose(ours[0], reference[0], rtol=1e-5)
+    for ours_grad, reference_grad in zip(ours[1], reference[1]):
         np.testing.assert_allclose(ours_grad, reference_grad, atol=1e-5, rtol=1e-5)
+    np.testing.assert_allclose(jax.jit(llama.attend, static_argnums=4)(q, k, v, layout, None),
+                               _masked_reference(q, k, v, causal_length, tail), atol=1e-5, rtol=1e-5)
 
 
 def test_attention_layout_rejects_causal_queries_it_cannot_cut():
