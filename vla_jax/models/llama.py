@@ -101,7 +101,7 @@ class AttentionLayout:
     and one another (the VLA's action block; 0 for a plain language model). No query sees a padding
     key; nothing in the causal part sees the tail.
 
-    Attention runs as masks of this shape alone, never a [T, T] mask array: the causal part as one
+    Attention runs from this description alone, never from a [T, T] mask array: the causal part as one
     causal kernel call (cuDNN's skips the blocks above the diagonal) and the tail as one unmasked
     call over its keys rolled to the front, so that the padding sits at the end of the keys and is
     cut off by a key length. A masked cuDNN call on the whole sequence ran 4.5x its FLOPs' time at
