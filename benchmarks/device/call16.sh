@@ -7,7 +7,7 @@
 # A profile of the new path with its three programs' optimised HLO, per model stage; the PyTorch
 # peer's forward at 1, 2 and 4 images and its training step at 2; our training step at batch 6
 # with 2 images (the attention's cuDNN backward now runs with key lengths); the new path at 1 and 4.
-# In that order of priority: the two 2-image inference steps, our training step, then the rest.
+# In that order of priority: the two 2-image inference steps, the peer, our training step, then the rest.
 # Prepare: rm -rf .perf .perf_base .perf_mid && mkdir -p .perf .perf_base .perf_mid \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ \
 #   && git archive 948c0aa vla_jax benchmarks configs experiments | tar -x -C .perf_base \
@@ -28,8 +28,8 @@ done
   --infer-json $R/infer.json --top 14 > $R/trace_summary.txt 2>&1; tail -12 $R/trace_summary.txt
 pack
 step base 150 bash -c "cd ../.perf_base && PYTHONPATH=\$PWD $infer --images 2 --out $R/infer_base.json"
+step peer 120 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images 2 --out $R/peer.json
 step train 240 env XLA_PYTHON_CLIENT_MEM_FRACTION=$MEM_FRACTION python3 -m benchmarks.bench_train --size paper --images 2 \
   --scan-layers --attention cudnn --vit-attention xla --remat-policy nothing_saveable --iters 5 --warmup 2 --out $R/train.json
 step mid 150 bash -c "cd ../.perf_mid && PYTHONPATH=\$PWD $infer --images 2 --out $R/infer_mid.json"
-step peer 120 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images 2 --out $R/peer.json
 step infer14 150 $infer --images 1 4 --out $R/infer14.json
