@@ -1,6 +1,7 @@
 """The VLA model: adapters start as no-ops, LoRA merges exactly, the attention pattern, shapes, retracing."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -229,16 +230,15 @@ def test_attention_layout_equals_its_explicit_mask(tail, queries, kv_heads):
     layout = llama.AttentionLayout(causal_length, tail=tail)
     weights = jax.random.normal(jax.random.key(1), q.shape)
 
-    def value_and_grads(f):
-        return jax.jit(jax.value_and_grad(lambda *qkv: jnp.sum(weights * f(*qkv)), argnums=(0, 1, 2)))(q, k, v)
+    @functools.partial(jax.jit, static_argnums=0)
+    def outputs_and_grads(f, q, k, v):  # the outputs and their q, k, v gradients for a random cotangent
+        out, pullback = jax.vjp(f, q, k, v)
+        return out, pullback(weights)
 
-    ours = value_and_grads(lambda *qkv: llama.attend(*qkv, layout, None))
-    reference = value_and_grads(lambda *qkv: _masked_reference(*qkv, causal_length, tail))
-    np.testing.assert_allclose(ours[0], reference[0], rtol=1e-5)
-    for ours_grad, reference_grad in zip(ours[1], reference[1]):
-        np.testing.assert_allclose(ours_grad, reference_grad, atol=1e-5, rtol=1e-5)
-    np.testing.assert_allclose(jax.jit(llama.attend, static_argnums=4)(q, k, v, layout, None),
-                               _masked_reference(q, k, v, causal_length, tail), atol=1e-5, rtol=1e-5)
+    ours = outputs_and_grads(lambda *qkv: llama.attend(*qkv, layout, None), q, k, v)
+    reference = outputs_and_grads(lambda *qkv: _masked_reference(*qkv, causal_length, tail), q, k, v)
+    for ours_part, reference_part in zip([ours[0], *ours[1]], [reference[0], *reference[1]]):
+        np.testing.assert_allclose(ours_part, reference_part, atol=1e-5, rtol=1e-5)
 
 
 def test_attention_layout_rejects_causal_queries_it_cannot_cut():
