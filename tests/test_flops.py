@@ -29,14 +29,13 @@ def test_tiny_forward_matches_hand_count():
     projector = 2 * 4 * 64 * 256 + 2 * 4 * 256 * 64 + 2 * 4 * 64 * 64  # 64 -> 256 -> 64 -> 64
     proprio = 2 * 50 * 64 + 2 * 64 * 64  # history 2 x 25 features (vla_jax.models.proprio)
     t = 1 + 4 + 1 + 4 + 40  # BOS, patches, proprio, prompt, K*A action tokens
-    pairs = 10 * 11 // 2 + 40 * t  # the causal part's triangle, the action block against every token
     layer = (2 * t * 64 * 64 * 2          # q, o
              + 2 * t * 64 * 32 * 2        # k, v
-             + 2 * (2 * pairs * 16) * 4   # scores and values, 4 heads
+             + 2 * (2 * t * 16 * t) * 4   # scores and values, 4 heads
              + 2 * t * 64 * 128 * 3)      # gate, up, down
     head = 2 * 4 * 640 * 32 + 2 * (2 * 4 * 32 * 32) + 2 * 4 * 32 * 10
     expected = siglip + dino + projector + proprio + 2 * layer + head
-    assert expected == 9_257_344
+    assert expected == 9_485_184
     count = flops.count_flops(get_config("tiny"), batch_size=1, num_images=1, prompt_length=4,
                               lora=False, hand_head=False)
     assert count.forward == expected
@@ -70,8 +69,7 @@ def _rows_of(path, config, b, n, t):
 @pytest.mark.parametrize("b,n,prompt", [(1, 1, 4), (3, 2, 7)])
 def test_every_kernel_of_the_model_is_counted(b, n, prompt):
     """Linear FLOPs are 2 * rows * kernel size for every kernel (LoRA a and b included) in the real
-    parameter tree; attention adds 4 * width per (query, key) pair the layout lets meet, per
-    layer and row (the ViTs': every pair)."""
+    parameter tree; attention adds 4 * t^2 * width per layer and image."""
     config = LORA_TINY
     shapes = jax.eval_shape(lambda: vla.init(jax.random.key(0), config))
     t = config.sequence_length(n, prompt)
@@ -82,9 +80,7 @@ def test_every_kernel_of_the_model_is_counted(b, n, prompt):
         rows = _rows_of(path, config, b, n, t)
         if rows is not None:
             linear += 2 * rows * leaf.size
-    causal = t - config.num_action_tokens
-    pairs = causal * (causal + 1) // 2 + config.num_action_tokens * t
-    attention = 4 * pairs * config.llm.width * b * config.llm.depth
+    attention = 4 * t * t * config.llm.width * b * config.llm.depth
     for vit in (config.siglip, config.dino):
         tokens = vit.num_patches + vit.num_prefix_tokens
         attention += 4 * tokens * tokens * vit.width * b * n * (vit.feature_block % vit.depth + 1)
@@ -128,9 +124,8 @@ def test_last_layer_on_the_action_block_counts_only_its_rows():
     tq = config.num_action_tokens
     serving = dataclasses.replace(config, llm=dataclasses.replace(llm, last_layer_queries=tq))
     t, e = config.sequence_length(2, 5), llm.head_dim
-    per_row = 2 * (llm.width * llm.width + 3 * llm.width * llm.mlp_dim)
-    causal_pairs = (t - tq) * (t - tq + 1) // 2  # the causal part's queries, left out
-    saved = 2 * ((t - tq) * per_row + 2 * 2 * llm.heads * e * causal_pairs)  # batch 2
+    per_row = 2 * (llm.width * llm.width + 3 * llm.width * llm.mlp_dim) + 2 * 2 * llm.heads * e * t
+    saved = 2 * (t - tq) * per_row  # batch 2
     assert flops.count_flops(config, **kwargs).forward - flops.count_flops(serving, **kwargs).forward == saved
 
 

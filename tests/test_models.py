@@ -1,7 +1,6 @@
 """The VLA model: adapters start as no-ops, LoRA merges exactly, the attention pattern, shapes, retracing."""
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -187,11 +186,11 @@ def test_action_tokens_see_the_prefix_and_the_prefix_never_sees_them():
     llm = Llama(TINY.llm, TINY.lora)
     token_mask = jnp.array([[True, True, True, False]])
     prefix, actions_n = 3, 5
-    positions, layout = vla.attention_layout(token_mask, prefix, actions_n)
+    positions, mask = vla.attention_layout(token_mask, prefix, actions_n)
     t = prefix + 4 + actions_n
     x = jax.random.normal(jax.random.key(0), (1, t, TINY.llm.width))
-    p = llm.init(jax.random.key(1), x, positions, layout)
-    run = jax.jit(lambda x: llm.apply(p, x, positions, layout))
+    p = llm.init(jax.random.key(1), x, positions, mask)
+    run = jax.jit(lambda x: llm.apply(p, x, positions, mask))
     base = run(x)
     first_action = t - actions_n
     # An action token changed: every prefix output stays, every action output may move.
@@ -206,45 +205,6 @@ def test_action_tokens_see_the_prefix_and_the_prefix_never_sees_them():
     moved = run(x.at[0, prefix + 3].add(1.0))
     others = np.arange(t) != prefix + 3
     np.testing.assert_array_equal(moved[0, others], base[0, others])
-
-
-def _masked_reference(q, k, v, causal_length, tail):
-    """The attention layout as an explicit [B, 1, Tq, T] mask over the last Tq tokens' queries."""
-    t, tq = k.shape[1], q.shape[1]
-    index = jnp.arange(t)
-    valid = (index[None] < causal_length[:, None]) | (index[None] >= t - tail)
-    sees = (index[None, :] <= index[:, None]) | (index >= t - tail)[:, None]
-    mask = (sees[None] & valid[:, None, :])[:, None, -tq:]
-    return jax.nn.dot_product_attention(q, k, v, mask=mask)
-
-
-@pytest.mark.parametrize("tail,queries,kv_heads", [(5, None, 2), (5, 3, 4), (0, None, 1)])
-def test_attention_layout_equals_its_explicit_mask(tail, queries, kv_heads):
-    """Two mask-free calls (causal part, tail over rolled keys) == one call with the [T, T] mask,
-    values and gradients, with the rows' prompts padded differently."""
-    b, t, heads, e = 3, 13, 4, 8
-    q_all, k, v = (jax.random.normal(key, (b, t, h, e)) for key, h in
-                   zip(jax.random.split(jax.random.key(0), 3), (heads, kv_heads, kv_heads)))
-    q = q_all if queries is None else q_all[:, -queries:]
-    causal_length = jnp.array([t - tail, t - tail - 3, 2])
-    layout = llama.AttentionLayout(causal_length, tail=tail)
-    weights = jax.random.normal(jax.random.key(1), q.shape)
-
-    @functools.partial(jax.jit, static_argnums=0)
-    def outputs_and_grads(f, q, k, v):  # the outputs and their q, k, v gradients for a random cotangent
-        out, pullback = jax.vjp(f, q, k, v)
-        return out, pullback(weights)
-
-    ours = outputs_and_grads(lambda *qkv: llama.attend(*qkv, layout, None), q, k, v)
-    reference = outputs_and_grads(lambda *qkv: _masked_reference(*qkv, causal_length, tail), q, k, v)
-    for ours_part, reference_part in zip([ours[0], *ours[1]], [reference[0], *reference[1]]):
-        np.testing.assert_allclose(ours_part, reference_part, atol=1e-5, rtol=1e-5)
-
-
-def test_attention_layout_rejects_causal_queries_it_cannot_cut():
-    q, k = jnp.zeros((1, 7, 2, 4)), jnp.zeros((1, 10, 2, 4))
-    with pytest.raises(ValueError, match="7 queries of 10 tokens"):
-        llama.attend(q, k, k, llama.AttentionLayout(jnp.array([5]), tail=5), None)
 
 
 def test_prompt_padding_does_not_change_the_actions(params):

@@ -7,10 +7,8 @@ Only matrix products are counted (2 m k n each): they are what the tensor cores 
 The count follows vla.py exactly:
 
 - each ViT runs its blocks up to `feature_block` only (later blocks are removed under `jit`);
-- the LLM's attention is counted over the (query, key) pairs its layout lets meet
-  (`llama.AttentionLayout`): the causal part's lower triangle, diagonal included, and the action
-  block against every token; the kernels run it as two calls that compute those pairs (a causal
-  kernel also computes the masked half of its diagonal blocks, which is not counted);
+- attention is counted over the full T x T score matrix, which is what a kernel executes for
+  the VLA's prefix-causal + bidirectional-action mask (a causal-skipping kernel could do less);
 - the LLM's LM head is not run by the VLA and is not counted;
 - a serving config (`inference.inference_config`) is counted as it runs: the last LLM layer on
   the action block only (`last_layer_queries`) and the ViT MLPs at their zero-widened width;
@@ -127,19 +125,16 @@ def matmuls(config: VLAConfig, *, batch_size: int, num_images: int, prompt_lengt
 
     t = config.sequence_length(n, prompt_length)
     rows, e = b * t, llm.head_dim
-    causal = t - config.num_action_tokens
     for i in range(llm.depth):
         name = f"llm/layers_{i}"
         # Under `last_layer_queries` the last layer attends from, and runs o_proj and the MLP on,
-        # its last tq tokens (the action block's) only; its q/k/v products still span every token.
+        # its last tq tokens only; its q/k/v products still span every token.
         tq = llm.last_layer_queries if i == llm.depth - 1 and llm.last_layer_queries else t
-        pairs = tq * t if tq < t else causal * (causal + 1) // 2 + config.num_action_tokens * t
         ops += _linear(f"{name}/q_proj", rows, llm.width, llm.heads * e, lora_rank=rank)
         ops += _linear(f"{name}/k_proj", rows, llm.width, llm.kv_heads * e, lora_rank=rank)
         ops += _linear(f"{name}/v_proj", rows, llm.width, llm.kv_heads * e, lora_rank=rank)
-        # Scores and values as `pairs` rows of one (query, key) pair each: [pairs, E] x [E, 1].
-        ops += [Matmul(f"{name}/scores", pairs, e, 1, count=b * llm.heads, weight="activation"),
-                Matmul(f"{name}/values", pairs, e, 1, count=b * llm.heads, weight="activation")]
+        ops += [Matmul(f"{name}/scores", tq, e, t, count=b * llm.heads, weight="activation"),
+                Matmul(f"{name}/values", tq, t, e, count=b * llm.heads, weight="activation")]
         ops += _linear(f"{name}/o_proj", b * tq, llm.heads * e, llm.width, lora_rank=rank)
         ops += _linear(f"{name}/gate_proj", b * tq, llm.width, llm.mlp_dim, lora_rank=rank)
         ops += _linear(f"{name}/up_proj", b * tq, llm.width, llm.mlp_dim, lora_rank=rank)

@@ -4,8 +4,7 @@ Array letters: B batch, T tokens, D width, N query heads, G key/value heads, E h
 
 The layout follows transformers' `LlamaForCausalLM` (rotary embedding by `rotate_half` over the two
 halves of each head, which is how HF checkpoints store q/k). The decoder takes input embeddings,
-positions and an `AttentionLayout` (a causal part, then a block that sees every real token), so
-the VLA can build its own sequence (vla.py);
+positions and a boolean attention mask, so the VLA can build its own sequence and mask (vla.py);
 `logits` adds the LM head for the standalone language model. Layers are either unrolled
 (`layers_0`, `layers_1`, ...) or one `lax.scan` over stacked weights (`layers`, leading axis =
 layer) with optional rematerialisation, by config (`to_layer_layout` converts between the two).
@@ -21,7 +20,7 @@ from typing import Any
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
-from flax import struct, traverse_util
+from flax import traverse_util
 
 from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
 
@@ -94,53 +93,13 @@ def apply_rotary(x: jax.Array, cos: jax.Array, sin: jax.Array) -> jax.Array:
     return (x32 * cos + rotated * sin).astype(x.dtype)
 
 
-@struct.dataclass
-class AttentionLayout:
-    """Which keys each query sees. The sequence is a causal part, right-padded (its first
-    `causal_length` tokens are real, the rest padding), then `tail` tokens that see every real token
-    and one another (the VLA's action block; 0 for a plain language model). No query sees a padding
-    key; nothing in the causal part sees the tail.
-
-    Attention runs from this description alone, never from a [T, T] mask array: the causal part as one
-    causal kernel call (cuDNN's skips the blocks above the diagonal) and the tail as one unmasked
-    call over its keys rolled to the front, so that the padding sits at the end of the keys and is
-    cut off by a key length. A masked cuDNN call on the whole sequence ran 4.5x its FLOPs' time at
-    the paper size (docs/PERFORMANCE.md).
-    """
-
-    causal_length: jax.Array  # [B] int32
-    tail: int = struct.field(pytree_node=False, default=0)
-
-
-def attend(q: jax.Array, k: jax.Array, v: jax.Array, layout: AttentionLayout, implementation: str | None) -> jax.Array:
-    """q [B, Tq, N, E], the queries of the last Tq tokens (every token, or some of the tail's);
-    k, v [B, T, G, E] -> [B, Tq, N, E]."""
-    t, tq, tail = k.shape[1], q.shape[1], layout.tail
-    causal = t - tail
-    if tq != t and tq > tail:
-        raise ValueError(f"attend: {tq} queries of {t} tokens: they must be every token or at most the "
-                         f"tail's {tail} (the causal part's queries run as one causal call)")
-    lengths = layout.causal_length.astype(jnp.int32)
-    parts = []
-    if tq == t and causal:
-        parts.append(jax.nn.dot_product_attention(q[:, :causal], k[:, :causal], v[:, :causal], is_causal=True,
-                                                  key_value_seq_lengths=lengths, implementation=implementation))
-    if tail:
-        def roll(x):  # the tail's keys first: the causal part's padding goes last
-            return jnp.concatenate([x[:, causal:], x[:, :causal]], axis=1)
-        parts.append(jax.nn.dot_product_attention(q[:, -min(tq, tail):], roll(k), roll(v),
-                                                  key_value_seq_lengths=tail + lengths,
-                                                  implementation=implementation))
-    return parts[0] if len(parts) == 1 else jnp.concatenate(parts, axis=1)
-
-
 class Attention(nn.Module):
     config: LlamaConfig
     lora: LoRAConfig
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], layout: AttentionLayout,
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array,
                  queries: int | None = None) -> jax.Array:
         """[B, T, D] -> [B, T, D], or [B, queries, D]: the last `queries` tokens' outputs only
         (keys and values still span every token)."""
@@ -158,10 +117,11 @@ class Attention(nn.Module):
         cos, sin = rotary
         k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
         if queries is not None:
-            q, cos, sin = q[:, -queries:], cos[:, -queries:], sin[:, -queries:]
+            q, cos, sin, mask = q[:, -queries:], cos[:, -queries:], sin[:, -queries:], mask[:, :, -queries:]
         tq = q.shape[1]
         q = apply_rotary(q.reshape(b, tq, cfg.heads, e), cos, sin)
-        attended = attend(q, k, v.reshape(b, t, cfg.kv_heads, e), layout, cfg.attention)
+        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask,
+                                                implementation=cfg.attention)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
             attended.reshape(b, tq, cfg.heads * e))
 
@@ -189,12 +149,11 @@ class LlamaBlock(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], layout: AttentionLayout,
-                 queries: int | None = None):
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array, queries: int | None = None):
         """`queries`: compute only the last `queries` tokens' outputs (see Attention)."""
         cfg = self.config
         attended = Attention(cfg, self.lora, self.dtype, name="attn")(
-            RMSNorm(cfg.norm_eps, name="attn_norm")(x), rotary, layout, queries)
+            RMSNorm(cfg.norm_eps, name="attn_norm")(x), rotary, mask, queries)
         x = (x if queries is None else x[:, -queries:]) + attended
         x = x + SwiGLU(cfg, self.lora, self.dtype, name="mlp")(RMSNorm(cfg.norm_eps, name="mlp_norm")(x))
         return x, None
@@ -224,17 +183,17 @@ class Llama(nn.Module):
         """[B, T] int -> [B, T, D]."""
         return self.embed_tokens(tokens).astype(self.dtype)
 
-    def __call__(self, embeddings: jax.Array, positions: jax.Array, layout: AttentionLayout) -> jax.Array:
-        """[B, T, D] inputs, [B, T] positions -> [B, T, D] final hidden ([B, last_layer_queries, D],
-        the last tokens', when the config sets it)."""
+    def __call__(self, embeddings: jax.Array, positions: jax.Array, mask: jax.Array) -> jax.Array:
+        """[B, T, D] inputs, [B, T] positions, [B, 1, T, T] bool mask (query, key) -> [B, T, D] final
+        hidden ([B, last_layer_queries, D], the last tokens', when the config sets it)."""
         cfg = self.config
         rotary = rotary_tables(positions, cfg.head_dim, cfg.rope_theta)
         x = embeddings.astype(self.dtype)
         if cfg.scan_layers:
-            x, _ = self.layers(x, rotary, layout)
+            x, _ = self.layers(x, rotary, mask)
         else:
             for i, layer in enumerate(self.layers):
-                x, _ = layer(x, rotary, layout, cfg.last_layer_queries if i == cfg.depth - 1 else None)
+                x, _ = layer(x, rotary, mask, cfg.last_layer_queries if i == cfg.depth - 1 else None)
         return self.norm(x)
 
     def logits(self, hidden: jax.Array) -> jax.Array:
@@ -242,9 +201,11 @@ class Llama(nn.Module):
 
     def causal_lm(self, tokens: jax.Array, token_mask: jax.Array) -> jax.Array:
         """The standalone language model: right-padded [B, T] tokens -> [B, T, V] logits."""
-        positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
-        layout = AttentionLayout(jnp.sum(token_mask, axis=1, dtype=jnp.int32))
-        return self.logits(self(self.embed(tokens), positions, layout))
+        t = tokens.shape[1]
+        causal = jnp.tril(jnp.ones((t, t), bool))
+        mask = (causal[None] & token_mask[:, None, :])[:, None]
+        positions = jnp.broadcast_to(jnp.arange(t), tokens.shape)
+        return self.logits(self(self.embed(tokens), positions, mask))
 
 
 def to_layer_layout(llm_params: dict, scan_layers: bool) -> dict:

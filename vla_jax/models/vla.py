@@ -34,7 +34,7 @@ import numpy as np
 
 from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
-from vla_jax.models.llama import AttentionLayout, Llama, LlamaConfig
+from vla_jax.models.llama import Llama, LlamaConfig
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.projector import ProprioProjector, VisionProjector
 from vla_jax.models.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_DIM, ProprioNorm, proprio_features
@@ -73,18 +73,20 @@ class VLAConfig:
         return 1 + num_images * self.siglip.num_patches + 1 + prompt_length + self.num_action_tokens
 
 
-def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_tokens: int) -> tuple[jax.Array, AttentionLayout]:
-    """Positions [B, T] and the attention layout of the VLA sequence (module docstring).
+def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_tokens: int) -> tuple[jax.Array, jax.Array]:
+    """Positions [B, T] and the boolean attention mask [B, 1, T, T] (query, key) of the VLA sequence.
 
-    `prefix_length` counts the tokens before the prompt (BOS, patches, proprio), all real; the
-    prompt is right-padded (`token_mask`'s real tokens first, as the tokeniser writes them).
+    `prefix_length` counts the tokens before the prompt (BOS, patches, proprio), all real.
     """
     b = token_mask.shape[0]
     valid = jnp.concatenate([jnp.ones((b, prefix_length), bool), token_mask.astype(bool),
                              jnp.ones((b, num_action_tokens), bool)], axis=1)
+    t = valid.shape[1]
     positions = jnp.cumsum(valid, axis=1) - 1
-    causal_length = prefix_length + jnp.sum(token_mask, axis=1, dtype=jnp.int32)
-    return positions, AttentionLayout(causal_length, tail=num_action_tokens)
+    index = jnp.arange(t)
+    is_action = index >= t - num_action_tokens
+    sees = (index[None, :] <= index[:, None]) | is_action[:, None]
+    return positions, (sees[None] & valid[:, None, :])[:, None]
 
 
 class VLA(nn.Module):
@@ -147,8 +149,8 @@ class VLA(nn.Module):
         bos = self.llm.embed(jnp.full((b, 1), cfg.bos_id, jnp.int32))
         actions_in = jnp.zeros((b, cfg.num_action_tokens, cfg.llm.width), dtype)
         sequence = jnp.concatenate([bos, patches, proprio_tokens.astype(dtype), self.llm.embed(tokens), actions_in], axis=1)
-        positions, layout = attention_layout(token_mask, 1 + n * p + 1, cfg.num_action_tokens)
-        hidden = self.llm(sequence, positions, layout)
+        positions, mask = attention_layout(token_mask, 1 + n * p + 1, cfg.num_action_tokens)
+        hidden = self.llm(sequence, positions, mask)
         action_hidden = hidden[:, -cfg.num_action_tokens:]
         outputs = {"actions": self.action_head(action_hidden)}
         aux = {
