@@ -4,8 +4,9 @@
 
 Reads the perfetto trace that `bench_infer.py --profile DIR` writes (`jax.profiler`, three calls of
 the compiled program on device-resident inputs). Kernels on the GPU are split into calls wherever
-the GPU sits idle longer than `--call-gap-us`; for each call it prints the span from the first
-kernel's start to the last one's end, the kernels' summed time, and the idle rest. Then the kernels
+the GPU sits idle longer than `--call-gap-us` or the first program starts again; for each call it
+prints the span from the first kernel's start to the last one's end, the kernels' summed time, and
+the idle rest. Then the kernels
 are grouped by name (times per call, averaged over the calls), by family (the name without XLA's
 numeric suffix, so the per-layer copies of one fusion, e.g. `loop_convert_fusion_12` and `_57`,
 add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`), cuDNN attention (`sdpa`/`fmha`),
@@ -41,9 +42,17 @@ def gpu_kernels(trace: dict) -> list[dict]:
 
 
 def split_calls(kernels: list[dict], gap_us: float) -> list[list[dict]]:
+    """A call ends where the GPU idles longer than `gap_us`, or where the first kernel's program
+    (the trace's `hlo_module`) starts again after another one's kernels: a call of several programs
+    dispatched back to back (serving's encode and decode) can follow the previous call closely."""
+    def module(kernel):
+        return kernel.get("args", {}).get("hlo_module")
+    first = module(kernels[0])
     calls = [[kernels[0]]]
     for previous, current in zip(kernels, kernels[1:]):
-        if current["ts"] - (previous["ts"] + previous["dur"]) > gap_us:
+        idle = current["ts"] - (previous["ts"] + previous["dur"]) > gap_us
+        restarts = first is not None and module(current) == first != module(previous)
+        if idle or restarts:
             calls.append([])
         calls[-1].append(current)
     return calls

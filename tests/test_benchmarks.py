@@ -133,6 +133,22 @@ def test_trace_summary_splits_calls_at_idle_gaps_and_sums_kernel_time(tmp_path, 
     assert re.search(r"loop_add_fusion\s+0\.030 ms  x2", family), family
 
 
+def test_trace_summary_starts_a_call_where_its_first_program_starts_again():
+    """Serving's encode and decode programs run back to back; one call's encoder can follow the
+    previous call's decoder closer than the idle gap, and still begins a new call."""
+    def kernel(module, ts):
+        return {"ph": "X", "pid": 1, "name": "k", "ts": ts, "dur": 10, "args": {"hlo_module": module}}
+    kernels = [kernel(m, ts) for ts, m in enumerate(["enc", "enc", "dec", "dec", "enc", "dec", "dec"])]
+    kernels = [dict(k, ts=20 * k["ts"]) for k in kernels]  # 10 us apart, well under the gap
+    calls = trace_summary.split_calls(kernels, gap_us=1500)
+    assert [[k["args"]["hlo_module"] for k in call] for call in calls] == [
+        ["enc", "enc", "dec", "dec"], ["enc", "dec", "dec"]]
+    # One program only: idle gaps alone split it.
+    single = [dict(k, args={"hlo_module": "p"}) for k in kernels]
+    assert [len(c) for c in trace_summary.split_calls(single, gap_us=1500)] == [7]
+    assert [len(c) for c in trace_summary.split_calls(single, gap_us=5)] == [1] * 7
+
+
 def test_trace_summary_attributes_kernels_to_model_stages_through_the_hlo(tmp_path, capsys):
     hlo = "\n".join([
         'ENTRY %main (p: bf16[2]) -> bf16[2] {',
