@@ -6,11 +6,10 @@ Reads the perfetto trace that `bench_infer.py --profile DIR` writes (`jax.profil
 the compiled program on device-resident inputs). Kernels on the GPU are split into calls wherever
 the GPU sits idle longer than `--call-gap-us` or the first program starts again; for each call it
 prints the span from the first kernel's start to the last one's end, the kernels' summed time, and
-the idle rest. Then the kernels
-are grouped by name (times per call, averaged over the calls), by family (the name without XLA's
-numeric suffix, so the per-layer copies of one fusion, e.g. `loop_convert_fusion_12` and `_57`,
-add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`), cuDNN attention (`sdpa`/`fmha`),
-XLA fusions, and the rest.
+the idle rest. Then the kernels are grouped by name (times per call, averaged over the calls), by
+family (the name without XLA's numeric suffix, so the per-layer copies of one fusion, e.g.
+`loop_convert_fusion_12` and `_57`, add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`),
+cuDNN attention (`sdpa`/`fmha`), XLA fusions, and the rest.
 
 With `--hlo` (the programs' optimised HLO texts, as `--xla_dump_to ... --xla_dump_hlo_as_text`
 writes them, one file per program; a kernel is looked up in the module its trace event names)

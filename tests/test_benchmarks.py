@@ -138,8 +138,8 @@ def test_trace_summary_starts_a_call_where_its_first_program_starts_again():
     previous call's decoder closer than the idle gap, and still begins a new call."""
     def kernel(module, ts):
         return {"ph": "X", "pid": 1, "name": "k", "ts": ts, "dur": 10, "args": {"hlo_module": module}}
-    kernels = [kernel(m, ts) for ts, m in enumerate(["enc", "enc", "dec", "dec", "enc", "dec", "dec"])]
-    kernels = [dict(k, ts=20 * k["ts"]) for k in kernels]  # 10 us apart, well under the gap
+    # 10 us apart, well under the gap
+    kernels = [kernel(m, 20 * i) for i, m in enumerate(["enc", "enc", "dec", "dec", "enc", "dec", "dec"])]
     calls = trace_summary.split_calls(kernels, gap_us=1500)
     assert [[k["args"]["hlo_module"] for k in call] for call in calls] == [
         ["enc", "enc", "dec", "dec"], ["enc", "dec", "dec"]]
