@@ -7,7 +7,7 @@ R=$OUT/r; mkdir -p $R
 pack() { tar czf $OUT/results.tar.gz -C $OUT r; }
 step() { local name=$1 limit=$2; shift 2; echo "=== $name $(date +%T)"; local t0=$SECONDS
   timeout $limit "$@" > $R/$name.log 2>&1; echo "rc=$? ${name} $((SECONDS-t0))s" | tee -a $R/summary.txt
-  grep -aE "^(peer|infer|train|bf16|largest|sim|parameters|plan)" $R/$name.log; tail -2 $R/$name.log; pack; }
+  grep -aE "^(peer|infer|train|bf16|largest|sim|parameters|plan|paired)" $R/$name.log; tail -2 $R/$name.log; pack; }
 # Both frameworks get the device memory of an 80 GB H100 (JAX's 0.94 of 79.6 GiB), also on an H200.
 CAP_GIB=74.8
 MEM_FRACTION=$(nvidia-smi --query-gpu=memory.total --format=csv,noheader,nounits | head -1 | awk -v cap=$CAP_GIB '{f = cap * 1024 / $1; print (f > 0.94 ? 0.94 : f)}')
