@@ -159,8 +159,9 @@ def _pad_tower(tree: dict, heads: int, width: int, mlp: int) -> dict:
     return out
 
 
-def _blocks(x, towers: dict, modulation, *, heads: int, widths, lengths, tanh_gelu, implementation):
-    """ViT blocks over G towers at once: x [G, B, T, D]; every leaf of `towers` [G, depth, ...];
+def _blocks(x, blocks: list, modulation, *, heads: int, widths, lengths, tanh_gelu, implementation):
+    """ViT blocks over G towers at once: x [G, B, T, D]; `blocks` one tree per block, each leaf
+    [G, ...] and its own argument (a slice of a stacked argument would be a copy);
     modulation [G, depth, B, 2, D]; `widths` [G] the real widths (LayerNorm statistics over those
     only: the padded entries are zero), `lengths` [G] the real tokens (keys beyond are masked),
     `tanh_gelu` [G] each tower's GELU."""
@@ -178,8 +179,7 @@ def _blocks(x, towers: dict, modulation, *, heads: int, widths, lengths, tanh_ge
     def dense(x, w, bias):
         return jnp.einsum("gbtd,gde->gbte", x, w) + bias[:, None, None, :]
 
-    for i in range(towers["qkv"].shape[1]):
-        w = {name: leaf[:, i] for name, leaf in towers.items()}
+    for i, w in enumerate(blocks):
         qkv = dense(norm(x, w["ln1"]), w["qkv"], w["qkv_b"]).reshape(g * b, t, 3, heads, d // heads)
         attended = jax.nn.dot_product_attention(qkv[:, :, 0], qkv[:, :, 1], qkv[:, :, 2], key_value_seq_lengths=seq,
                                                 implementation=implementation)
@@ -204,7 +204,11 @@ def bench_paired_vits(args, on_cpu: bool) -> dict:
     xd = jax.random.normal(ks[3], (1, b, dt, dw), jnp.bfloat16)
     ms = 0.1 * jax.random.normal(ks[4], (1, sd, b, 2, sw), jnp.bfloat16)
     md = 0.1 * jax.random.normal(ks[5], (1, dd, b, 2, dw), jnp.bfloat16)
-    one = jax.tree.map(lambda x: x[None], {"siglip": siglip, "dino": dino})
+    def per_block(tree, blocks):  # [G, depth, ...] leaves -> one [G, ...] tree per block, outside the program
+        return [jax.tree.map(lambda x: x[:, i], tree) for i in blocks]
+
+    one = {name: per_block(jax.tree.map(lambda x: x[None], tree), range(depth))
+           for name, tree, depth in (("siglip", siglip, sd), ("dino", dino, dd))}
     common = dict(heads=heads, implementation=implementation)
 
     def separate(w, xs, xd, ms, md):
@@ -213,8 +217,8 @@ def bench_paired_vits(args, on_cpu: bool) -> dict:
         return s[0], d[0]
 
     padded = _pad_tower(dino, heads, sw, sm)
-    head = jax.tree.map(lambda s, p: jnp.stack([s[:dd], p]), siglip, padded)
-    tail = jax.tree.map(lambda s: s[None, dd:], siglip)
+    head = per_block(jax.tree.map(lambda s, p: jnp.stack([s[:dd], p]), siglip, padded), range(dd))
+    tail = per_block(jax.tree.map(lambda s: s[None], siglip), range(dd, sd))
 
     def paired(w, xs, xd, ms, md):
         x = jnp.concatenate([jnp.pad(xs, ((0, 0), (0, 0), (0, dt - st), (0, 0))),
