@@ -1,18 +1,27 @@
 #!/bin/bash
-# Device call 18 (twelfth session). First the lever call 16's profile pointed at: the two ViTs' blocks
-# paired into batched products (`bench_levers --levers paired_vits`: DINOv2 zero-padded to SigLIP's
-# width and tokens) against the two run one after the other, 2 and 4 images; then the committed
-# training step (batch 6, 2 images) in the same call as the PyTorch peer; then the lighter remat
-# policy and 4 images at batch 6. In that order of priority.
-# Prepare: rm -rf .perf && mkdir -p .perf && cp -r vla_jax benchmarks configs experiments .perf/ \
-#   && rm -rf .perf/benchmarks/results
-# run(command="cd .perf && bash benchmarks/device/call18.sh", carry=[".perf"]).
+# Device call 18 (twelfth session). Serving now pairs the two ViTs (`vla_jax.models.paired_vits`:
+# DINOv2 zero-padded to SigLIP's width and tokens, each of their 23 shared blocks one batched
+# product): the committed tree (.perf) with a profile at 2 images, the tree before it (.perf_alt,
+# f5bdfc0: the ViTs one after the other) in the same call, the PyTorch peer, 1 and 4 images, the
+# committed training step (batch 6, 2 images), and last the micro-measurement of the pairing.
+# Prepare: rm -rf .perf .perf_alt && mkdir -p .perf .perf_alt \
+#   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
+#   && git archive f5bdfc0 vla_jax benchmarks configs experiments | tar -x -C .perf_alt && rm -rf .perf_alt/benchmarks/results
+# run(command="cd .perf && bash benchmarks/device/call18.sh", carry=[".perf", ".perf_alt"]).
 source benchmarks/device/steps.sh
-levers="python3 -m benchmarks.bench_levers --levers paired_vits --iters 50"
-step paired2 120 $levers --images 2 --out $R/paired2.json
-step paired4 120 $levers --images 4 --out $R/paired4.json
-train="env XLA_PYTHON_CLIENT_MEM_FRACTION=$MEM_FRACTION python3 -m benchmarks.bench_train --size paper \
-  --scan-layers --attention cudnn --vit-attention xla --iters 5 --warmup 2"
-step train 200 $train --images 2 --remat-policy nothing_saveable --out $R/train.json
-step peer 120 python3 -m benchmarks.bench_peer_torch --size paper --images 2 --train-images 2 4 --out $R/peer.json
-step remat 200 $train --images 2 --remat-policy dots_with_no_batch_dims_saveable --out $R/train_dots.json
+infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
+rm -rf /tmp/prof /tmp/dump  # a warm machine keeps an earlier call's files
+step infer 200 env XLA_FLAGS="--xla_dump_to=/tmp/dump --xla_dump_hlo_module_re=jit_predict --xla_dump_hlo_as_text" \
+  $infer --images 2 --profile /tmp/prof --out $R/infer.json
+f=$(find /tmp/prof -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/infer_trace.json.gz
+for m in condition encode decode; do
+  h=$(ls /tmp/dump/*jit_predict_${m}.*after_optimizations.txt 2>/dev/null | sort | head -1)
+  [ -n "$h" ] && gzip -c "$h" > $R/predict_${m}_after_optimizations.txt.gz
+done
+pack
+step alt 120 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --images 2 --out $R/infer_alt.json"
+step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images 2 --out $R/peer.json
+step infer14 130 $infer --images 1 4 --out $R/infer14.json
+step train 200 env XLA_PYTHON_CLIENT_MEM_FRACTION=$MEM_FRACTION python3 -m benchmarks.bench_train --size paper --images 2 \
+  --scan-layers --attention cudnn --vit-attention xla --remat-policy nothing_saveable --iters 5 --warmup 2 --out $R/train.json
+step levers 100 python3 -m benchmarks.bench_levers --levers paired_vits --iters 50 --images 2 --out $R/levers.json

@@ -53,6 +53,7 @@ from vla_jax.models.film import FUSED_FILM, FusedFiLM, fuse_film
 from vla_jax.models.llama import fuse_projections, to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
+from vla_jax.models.paired_vits import TOWERS, Pairing, can_pair, pair_vit_params, paired_features
 from vla_jax.models.vit import ViTConfig, pad_mlp, padded_mlp_dim
 
 # Threshold 0 MB: merge no dots. At the `paper` size on an H100 the merger's per-layer kernel
@@ -79,6 +80,13 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 
+def vit_pairing(config: vla.VLAConfig) -> Pairing | None:
+    """The serving ViTs' paired layout (`paired_vits`), or None where the two cannot be paired
+    (different head counts, norms or attention): they then run one after the other."""
+    serving = inference_config(config)
+    return Pairing((serving.siglip, serving.dino)) if can_pair(serving.siglip, serving.dino) else None
+
+
 # The serving programs, in call order; each gets its own parameter subtree (`inference_params`).
 STAGES = ("condition", "encode", "decode")
 
@@ -94,10 +102,13 @@ def inference_params(params: dict, config: vla.VLAConfig) -> dict[str, PackedTre
     merged = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
     llm = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
     serving = inference_config(config)
-    vits = {name: pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim) for name in ("siglip", "dino")}
+    vits = {name: pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim) for name in TOWERS}
+    blocks = {name: {k: v for k, v in vit.items() if k != FUSED_FILM} for name, vit in vits.items()}
+    pairing = vit_pairing(config)
+    if pairing is not None:
+        blocks = {"vits": pair_vit_params(blocks, pairing)}
     stages = {
-        "encode": pack({**{name: {k: v for k, v in vit.items() if k != FUSED_FILM} for name, vit in vits.items()},
-                        "projector": merged["projector"]}),
+        "encode": pack({**blocks, "projector": merged["projector"]}),
         "decode": pack({"llm": llm, "proprio_projector": merged["proprio_projector"], "action_head": merged["action_head"]}),
     }
     if config.film:
@@ -127,15 +138,23 @@ def predict_condition(params: PackedTree, tokens: jax.Array, token_mask: jax.Arr
             for name, vit in (("siglip", config.siglip), ("dino", config.dino))}
 
 
-def predict_encode(params: PackedTree, images: jax.Array, modulations: dict | None, *, config: vla.VLAConfig) -> jax.Array:
+def predict_encode(params: PackedTree, images: jax.Array, modulations: dict | None, *, config: vla.VLAConfig,
+                   pairing: Pairing | None) -> jax.Array:
     """uint8 images [B, N, R, R, 3] (+ the prompt's modulations) -> the projected patch tokens [B, N * P, D]."""
     if images.dtype != jnp.uint8 or images.shape[-3:] != (config.image_size, config.image_size, 3):
         raise ValueError(f"predict: images must be uint8 [B, N, {config.image_size}, {config.image_size}, 3], "
                          f"got {images.dtype} {images.shape}")
-    encoded = vla.VLA(config).apply(
-        {"params": params.unpack()}, normalize_pixels(images, SIGLIP_MEAN, SIGLIP_STD),
-        normalize_pixels(images, IMAGENET_MEAN, IMAGENET_STD), modulations=modulations, method=vla.VLA.encode)
-    return encoded["patches"]
+    tree = params.unpack()
+    siglip, dino = normalize_pixels(images, SIGLIP_MEAN, SIGLIP_STD), normalize_pixels(images, IMAGENET_MEAN, IMAGENET_STD)
+    model = vla.VLA(config)
+    if pairing is None:
+        return model.apply({"params": tree}, siglip, dino, modulations=modulations, method=vla.VLA.encode)["patches"]
+    b, n = images.shape[:2]
+    pixels = {name: x.reshape((b * n,) + x.shape[2:]) for name, x in zip(TOWERS, (siglip, dino))}
+    per_image = None if modulations is None else {name: jnp.repeat(m, n, axis=0) for name, m in modulations.items()}
+    features = paired_features(tree["vits"], pixels, per_image, pairing=pairing, dtype=jnp.dtype(config.dtype))
+    return model.apply({"params": {"projector": tree["projector"]}}, features["siglip"], features["dino"], b,
+                       method=vla.VLA.project)["patches"]
 
 
 def predict_decode(params: PackedTree, patches: jax.Array, tokens: jax.Array, token_mask: jax.Array,
@@ -172,7 +191,7 @@ class Predict:
         jit = functools.partial(jax.jit, compiler_options=options or None)
         self.programs = {
             "condition": jit(functools.partial(predict_condition, config=self.config)),
-            "encode": jit(functools.partial(predict_encode, config=self.config)),
+            "encode": jit(functools.partial(predict_encode, config=self.config, pairing=vit_pairing(config))),
             "decode": jit(functools.partial(predict_decode, config=self.config, codec=codec)),
         }
         self._prompt = None  # (the condition tree, host tokens, host mask, their modulations)

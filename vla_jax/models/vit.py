@@ -186,7 +186,9 @@ class ViT(nn.Module):
 
     @nn.compact
     def __call__(self, pixels: jax.Array, condition: jax.Array | None = None,
-                 modulations: jax.Array | None = None) -> jax.Array:
+                 modulations: jax.Array | None = None, stem_only: bool = False) -> jax.Array:
+        """`stem_only`: the embedded tokens [B, T, D] (prefix tokens first) before the first block,
+        from the stem's parameters alone (serving's paired layout runs the blocks itself)."""
         cfg = self.config
         if pixels.shape[1:] != (cfg.image_size, cfg.image_size, 3):
             raise ValueError(f"ViT: pixels of shape {pixels.shape}, expected [B, {cfg.image_size}, {cfg.image_size}, 3]")
@@ -207,6 +209,8 @@ class ViT(nn.Module):
             reg = self.param("reg_token", nn.initializers.normal(1e-6), (1, cfg.registers, cfg.width), jnp.float32)
             prefix.append(jnp.broadcast_to(reg.astype(self.dtype), (b, cfg.registers, cfg.width)))
         x = jnp.concatenate(prefix + [x], axis=1)
+        if stem_only:
+            return x
         feature_index = cfg.feature_block % cfg.depth
         features = None
         if self.use_film and cfg.fused_film and modulations is None:

@@ -127,12 +127,15 @@ class VLA(nn.Module):
                 return vit(flat, modulations=per_image(modulations[name]))
             return vit(flat, None if condition is None else per_image(condition))
 
-        siglip = run(self.siglip, pixels_siglip, "siglip")
-        dino = run(self.dino, pixels_dino, "dino")
+        return self.project(run(self.siglip, pixels_siglip, "siglip"), run(self.dino, pixels_dino, "dino"), b)
+
+    def project(self, siglip: jax.Array, dino: jax.Array, batch: int) -> dict:
+        """The encoders' features [B * N, P, width] -> `encode`'s outputs."""
         # OpenVLA fuses DINOv2 first, then SigLIP, along channels.
-        p = cfg.siglip.num_patches
-        patches = self.projector(jnp.concatenate([dino, siglip], axis=-1)).reshape(b, n * p, -1)
-        return {"patches": patches, "siglip": siglip.reshape(b, n, p, -1), "dino": dino.reshape(b, n, p, -1)}
+        p = self.config.siglip.num_patches
+        n = siglip.shape[0] // batch
+        patches = self.projector(jnp.concatenate([dino, siglip], axis=-1)).reshape(batch, n * p, -1)
+        return {"patches": patches, "siglip": siglip.reshape(batch, n, p, -1), "dino": dino.reshape(batch, n, p, -1)}
 
     def decode(self, patches: jax.Array, tokens: jax.Array, token_mask: jax.Array, proprio: jax.Array,
                hand_head: bool) -> tuple[dict, dict]:
