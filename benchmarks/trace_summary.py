@@ -81,10 +81,13 @@ def stage_of(op_name: str) -> str:
     """'jit(predict)/VLA/dino/blocks_0/qkv/dot_general' or 'jit(predict_encode)/VLA.encode/dino/...'
     -> 'dino'; 'llm.embed' counts as 'llm'; the VLA's own ops between its modules (the sequence's
     assembly, the prompt condition) -> 'VLA glue'; every ViT's fused FiLM run on its own
-    (`FusedFiLM`, serving's condition program) -> 'film'; other ops outside the model (input casts,
-    the codec's decode) -> 'outside the VLA'."""
+    (`FusedFiLM`, serving's condition program) -> 'film'; both ViTs in serving's paired layout
+    (`paired_vits`) -> 'vits'; other ops outside the model (input casts, the codec's decode) ->
+    'outside the VLA'."""
     if "/FusedFiLM/" in op_name:
         return "film"
+    if "/paired_vits/" in op_name:
+        return "vits"
     if not re.search(r"/VLA(\.\w+)?/", op_name):
         return "outside the VLA"
     match = re.search(r"/VLA(?:\.\w+)?/([^/]+)/", op_name)
@@ -137,7 +140,9 @@ def stage_floors_us(infer_json: str) -> tuple[dict[str, float], str]:
         raise ValueError(f"trace_summary: {infer_json} has no 'flops_by_stage' row for the profiled "
                          f"image count {record.get('profile_images')!r} (written by bench_infer --profile?)")
     rate = record["matmul_tflops"] * 1e12
-    return ({stage: 1e6 * f / rate for stage, f in row["flops_by_stage"].items()},
+    floors = {stage: 1e6 * f / rate for stage, f in row["flops_by_stage"].items()}
+    floors["vits"] = floors.get("siglip", 0.0) + floors.get("dino", 0.0)  # the paired layout's one stage
+    return (floors,
             f"{row['images']} images, floors at {record['matmul_tflops']:.0f} TFLOP/s")
 
 

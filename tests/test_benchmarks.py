@@ -174,6 +174,7 @@ def test_trace_summary_attributes_kernels_to_model_stages_through_the_hlo(tmp_pa
     assert trace_summary.stage_of("jit(predict_encode)/VLA.encode/siglip/blocks_3/fc1/dot_general") == "siglip"
     assert trace_summary.stage_of("jit(predict_decode)/VLA.decode/concatenate") == "VLA glue"
     assert trace_summary.stage_of("jit(predict_condition)/FusedFiLM/dot_general") == "film"
+    assert trace_summary.stage_of("jit(predict_encode)/paired_vits/ViT/patch_embed/dot_general") == "vits"
     def line(op_name):
         return f'  %fusion.4 = bf16[2]{{0}} fusion(%p), kind=kLoop, calls=%f, metadata={{op_name="{op_name}"}}'
     two = {**trace_summary.kernel_stages("HloModule jit_a, x=1\n" + line("jit(a)/VLA.encode/dino/add")),

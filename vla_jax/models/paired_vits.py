@@ -190,7 +190,13 @@ def _block(x: jax.Array, w: dict, modulation: jax.Array | None, *, configs: tupl
 def paired_features(tree: dict, pixels: Mapping[str, jax.Array], modulations: Mapping[str, jax.Array] | None, *,
                     pairing: Pairing, dtype: Any) -> dict[str, jax.Array]:
     """Normalised pixels {"siglip", "dino"} [B, R, R, 3] (+ each ViT's FiLM modulations
-    [B, depth, 2, width]) -> each ViT's patch features [B, P, width], as `vit.ViT` computes them."""
+    [B, depth, 2, width]) -> each ViT's patch features [B, P, width], as `vit.ViT` computes them.
+    Its operations are named under "paired_vits" (benchmarks/trace_summary.py reads the name)."""
+    with jax.named_scope("paired_vits"):
+        return _paired_features(tree, pixels, modulations, pairing, dtype)
+
+
+def _paired_features(tree, pixels, modulations, pairing, dtype):
     width, tokens = pairing.width, max(pairing.tokens)
     x = []
     for name, config in zip(TOWERS, pairing.configs):
