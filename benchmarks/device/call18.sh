@@ -2,8 +2,9 @@
 # Device call 18 (twelfth session). Serving now pairs the two ViTs (`vla_jax.models.paired_vits`:
 # DINOv2 zero-padded to SigLIP's width and tokens, each of their 23 shared blocks one batched
 # product): the committed tree (.perf) with a profile at 2 images, the tree before it (.perf_alt,
-# f5bdfc0: the ViTs one after the other) in the same call, the PyTorch peer, 1 and 4 images, the
-# committed training step (batch 6, 2 images), and last the micro-measurement of the pairing.
+# f5bdfc0: the ViTs one after the other) in the same call, the PyTorch peer's forward, 1 and 4
+# images. (A first version that also held the training step and the pairing's micro-measurement
+# ran 505 s of device time and was taken back before it returned; this one fits what was left.)
 # Prepare: rm -rf .perf .perf_alt && mkdir -p .perf .perf_alt \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive f5bdfc0 vla_jax benchmarks configs experiments | tar -x -C .perf_alt && rm -rf .perf_alt/benchmarks/results
@@ -20,8 +21,5 @@ for m in condition encode decode; do
 done
 pack
 step alt 120 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --images 2 --out $R/infer_alt.json"
-step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images 2 --out $R/peer.json
+step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images --out $R/peer.json
 step infer14 130 $infer --images 1 4 --out $R/infer14.json
-step train 200 env XLA_PYTHON_CLIENT_MEM_FRACTION=$MEM_FRACTION python3 -m benchmarks.bench_train --size paper --images 2 \
-  --scan-layers --attention cudnn --vit-attention xla --remat-policy nothing_saveable --iters 5 --warmup 2 --out $R/train.json
-step levers 100 python3 -m benchmarks.bench_levers --levers paired_vits --iters 50 --images 2 --out $R/levers.json
