@@ -2,8 +2,8 @@
 # Device call 18 (twelfth session). Serving now pairs the two ViTs (`vla_jax.models.paired_vits`:
 # DINOv2 zero-padded to SigLIP's width and tokens, each of their 23 shared blocks one batched
 # product): the committed tree (.perf) with a profile at 2 images, the tree before it (.perf_alt,
-# f5bdfc0: the ViTs one after the other) in the same call, the PyTorch peer's forward, 1 and 4
-# images. (A first version that also held the training step and the pairing's micro-measurement
+# f5bdfc0: the ViTs one after the other) in the same call, the PyTorch peer's 2-image forward, 1 and
+# 4 images. (A first version that also held the training step and the pairing's micro-measurement
 # ran 505 s of device time and was taken back before it returned; this one fits what was left.)
 # Prepare: rm -rf .perf .perf_alt && mkdir -p .perf .perf_alt \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
@@ -21,5 +21,5 @@ for m in condition encode decode; do
 done
 pack
 step alt 120 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --images 2 --out $R/infer_alt.json"
-step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images --out $R/peer.json
+step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 2 --train-images --out $R/peer.json
 step infer14 130 $infer --images 1 4 --out $R/infer14.json
