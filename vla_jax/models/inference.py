@@ -3,7 +3,7 @@
 Array letters: B batch, N images, R image side, L prompt length, H proprio history, K chunk,
 A action dim.
 
-What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/PERFORMANCE.md):
+What makes it fast (each measured in benchmarks/bench_infer.py but where said, figures in docs/PERFORMANCE.md):
 - LoRA is merged into the kernels once (`inference_params`), so a call runs the base matmuls only;
 - each LLM layer's q/k/v and gate/up kernels are joined once into one product each
   (`llama.fuse_projections`): 3 fewer matrix products and argument buffers a layer; and each
@@ -16,6 +16,10 @@ What makes it fast (each measured in benchmarks/bench_infer.py, figures in docs/
   call), the patch embeddings are products (no cuDNN convolution, so one CUDA graph), exact GELU
   goes through `erf`, and the ViTs' LayerNorms are cuDNN's (`GPU_COMPILER_OPTIONS`): together
   21.34 against 22.36 ms at 2 images on an H100, same call (sixth session);
+- the two ViTs are paired (`paired_vits`): DINOv2 zero-padded to SigLIP's width and tokens, so
+  each block both run is one stacked block whose products are batched over the two encoders
+  (~512-row products leave most of an H100 idle). Built in the twelfth session to the profile's
+  figures; not yet measured on a device (docs/PERFORMANCE.md);
 - the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
   stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
   against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
