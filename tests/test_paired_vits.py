@@ -68,3 +68,27 @@ def test_pairing_shapes_and_refusals():
     assert not can_pair(SIGLIP, dataclasses.replace(DINO, heads=4))
     with pytest.raises(ValueError, match="heads"):
         Pairing((SIGLIP, dataclasses.replace(DINO, heads=4)))
+
+
+def test_the_paper_size_vits_pair_at_siglips_shapes():
+    """Abstractly at the `paper` size: DINOv2 padded to SigLIP's width, heads and MLP, 23 shared
+    blocks and SigLIP's last 3 alone, features of each ViT's own shape."""
+    from vla_jax.models import inference, sizes
+
+    paper = sizes.get_config("paper")
+    pairing = inference.vit_pairing(paper)
+    assert (pairing.width, pairing.mlp_dim, pairing.tokens) == (1152, 4352, (256, 261))
+    assert (pairing.blocks, pairing.shared, pairing.deeper) == ((26, 23), 23, 0)
+    serving = inference.inference_config(paper)
+    pixels = jax.ShapeDtypeStruct((2, 224, 224, 3), jnp.float32)
+    trees = {name: jax.eval_shape(lambda x, c=getattr(serving, name): ViT(c, NO_LORA).init(jax.random.key(0), x),
+                                  pixels)["params"] for name in TOWERS}
+    paired = jax.eval_shape(lambda t: pair_vit_params(t, pairing), trees)
+    assert paired["pairs"]["blocks_22"]["qkv/kernel"].shape == (2, 1152, 3456)
+    assert paired["pairs"]["blocks_0"]["fc1/bias"].shape == (2 * 4352,)
+    assert sorted(paired["tail"]) == ["blocks_23", "blocks_24", "blocks_25"]
+    modulations = {name: jax.ShapeDtypeStruct((2, c.depth, 2, c.width), jnp.bfloat16)
+                   for name, c in zip(TOWERS, pairing.configs)}
+    features = jax.eval_shape(lambda t, p, m: paired_features(t, p, m, pairing=pairing, dtype=jnp.bfloat16),
+                              paired, {name: pixels for name in TOWERS}, modulations)
+    assert {name: f.shape for name, f in features.items()} == {"siglip": (2, 256, 1152), "dino": (2, 256, 1024)}
