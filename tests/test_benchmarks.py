@@ -69,11 +69,11 @@ def test_bench_levers_tiny(tmp_path):
     assert all(row["per_call_us"] > 0 for row in attention.values())
     assert set(record["arguments"]["us_per_call"]) == {"1", "8"}
     assert all(row["max_abs_diff_to_separate"] == 0.0 for row in record["stacked"]["variants"].values())
-    # The paired ViTs (DINOv2 zero-padded to SigLIP's width and tokens) compute the same features:
-    # the difference is bf16 rounding, small against what the blocks changed.
+    # The paired serving encoders compute the two ViTs' features (tests/test_paired_vits.py checks
+    # the pairing itself): float32 at `tiny` on the CPU.
     paired = record["paired_vits"]["variants"]["paired"]
     for tower in ("siglip", "dino"):
-        assert paired[f"{tower}_max_abs_diff"] < 0.02 * paired[f"{tower}_max_abs_update"]
+        assert paired[f"{tower}_max_abs_diff"] <= 1e-4 * paired[f"{tower}_max_abs"]
 
 
 def test_bench_train_tiny(tmp_path):

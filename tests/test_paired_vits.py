@@ -76,10 +76,10 @@ def test_the_paper_size_vits_pair_at_siglips_shapes():
     from vla_jax.models import inference, sizes
 
     paper = sizes.get_config("paper")
-    pairing = inference.vit_pairing(paper)
+    serving = inference.inference_config(paper)
+    pairing = inference.vit_pairing(serving)
     assert (pairing.width, pairing.mlp_dim, pairing.tokens) == (1152, 4352, (256, 261))
     assert (pairing.blocks, pairing.shared, pairing.deeper) == ((26, 23), 23, 0)
-    serving = inference.inference_config(paper)
     pixels = jax.ShapeDtypeStruct((2, 224, 224, 3), jnp.float32)
     trees = {name: jax.eval_shape(lambda x, c=getattr(serving, name): ViT(c, NO_LORA).init(jax.random.key(0), x),
                                   pixels)["params"] for name in TOWERS}

@@ -84,10 +84,10 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 
-def vit_pairing(config: vla.VLAConfig) -> Pairing | None:
-    """The serving ViTs' paired layout (`paired_vits`), or None where the two cannot be paired
-    (different head counts, norms or attention): they then run one after the other."""
-    serving = inference_config(config)
+def vit_pairing(serving: vla.VLAConfig) -> Pairing | None:
+    """The paired layout (`paired_vits`) of a serving config's (`inference_config`'s) ViTs, or None
+    where the two cannot be paired (different head counts, norms or attention): they then run one
+    after the other."""
     return Pairing((serving.siglip, serving.dino)) if can_pair(serving.siglip, serving.dino) else None
 
 
@@ -108,7 +108,7 @@ def inference_params(params: dict, config: vla.VLAConfig) -> dict[str, PackedTre
     serving = inference_config(config)
     vits = {name: pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim) for name in TOWERS}
     blocks = {name: {k: v for k, v in vit.items() if k != FUSED_FILM} for name, vit in vits.items()}
-    pairing = vit_pairing(config)
+    pairing = vit_pairing(serving)
     if pairing is not None:
         blocks = {"vits": pair_vit_params(blocks, pairing)}
     stages = {
@@ -195,7 +195,7 @@ class Predict:
         jit = functools.partial(jax.jit, compiler_options=options or None)
         self.programs = {
             "condition": jit(functools.partial(predict_condition, config=self.config)),
-            "encode": jit(functools.partial(predict_encode, config=self.config, pairing=vit_pairing(config))),
+            "encode": jit(functools.partial(predict_encode, config=self.config, pairing=vit_pairing(self.config))),
             "decode": jit(functools.partial(predict_decode, config=self.config, codec=codec)),
         }
         self._prompt = None  # (the condition tree, host tokens, host mask, their modulations)
