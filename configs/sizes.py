@@ -79,8 +79,10 @@ SIZES.register("paper", SizePreset("paper", "the paper's recipe at 7B (GPU)", "p
     "model.lora.rank": 32,
     "model.head_hidden": 1024,
     # Measured at batch 6 on one H100/H200 (docs/PERFORMANCE.md, "GPU"): scanned LLM layers with
-    # full rematerialisation fit 4 images in an 80 GB card (47.7 GiB); cuDNN's flash attention in
-    # the LLM; XLA's in the ViTs, whose 261-token sequences cuDNN's flash backward rejects.
+    # full rematerialisation fit 4 images in an 80 GB card (44.1 GiB on an H100); the lighter
+    # "dots_with_no_batch_dims_saveable" is 1.11-1.13x faster but takes 71.7 GiB at 4 images and
+    # 53.3 at 2, so full remat stays for the headroom. cuDNN's flash attention in the LLM; XLA's in
+    # the ViTs, whose 261-token sequences cuDNN's flash backward rejects.
     # Inference unrolls the layers again (vla_jax.models.inference).
     "model.llm.scan_layers": True,
     "model.llm.remat_policy": "nothing_saveable",

@@ -18,8 +18,8 @@ What makes it fast (each measured in benchmarks/bench_infer.py but where said, f
   21.34 against 22.36 ms at 2 images on an H100, same call (sixth session);
 - the two ViTs are paired (`paired_vits`): DINOv2 zero-padded to SigLIP's width and tokens, so
   each block both run is one stacked block whose products are batched over the two encoders
-  (~512-row products leave most of an H100 idle). Built in the twelfth session to the profile's
-  figures; not yet measured on a device (docs/PERFORMANCE.md);
+  (~512-row products leave most of an H100 idle): 20.22 against 20.91 ms at 2 images on an H100,
+  same call (thirteenth session; the encoders alone 4.97 against 5.89 ms);
 - the LLM's layers run unrolled whatever layout training used (`inference_config`; a scanned
   stack is unstacked once): at the `paper` size on an H200 the scanned stack's call took 28.4 ms
   against 21.9 ms unrolled, same call (docs/PERFORMANCE.md);
