@@ -2,16 +2,18 @@
 
 import os
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 from tensorboardX.proto import event_pb2
 
 from tests.train_fixtures import make_batches, mlp_task, mse_loss
+from vla_jax.train import trainer as trainer_module
 from vla_jax.train.checkpoint import Checkpointer
 from vla_jax.train.config import TrainConfig
 from vla_jax.train.logging import read_metrics
-from vla_jax.train.trainer import NonFiniteLossError, train
+from vla_jax.train.trainer import DeviceMemoryError, NonFiniteLossError, train
 
 
 def _config(steps, **kw):
@@ -94,3 +96,38 @@ def test_nan_loss_stops_with_step_and_keeps_last_good_checkpoint(tmp_path):
     with pytest.raises(NonFiniteLossError, match=r"non-finite loss nan at step 4.*last good checkpoint is step 2"):
         train(mlp_task(batches, loss_fn=exploding), _config(6), tmp_path)
     assert Checkpointer(tmp_path / "checkpoints").all_steps() == [2]
+
+
+def _failing_from(step, message, monkeypatch):
+    """The real train step, which raises `message` as XLA's runtime error from `step` on."""
+    real = trainer_module.make_train_step
+
+    def make(*args, **kwargs):
+        step_fn, calls = real(*args, **kwargs), [0]
+
+        def failing(state, batch):
+            calls[0] += 1
+            if calls[0] >= step:
+                raise jax.errors.JaxRuntimeError(message)
+            return step_fn(state, batch)
+        return failing
+    monkeypatch.setattr(trainer_module, "make_train_step", make)
+
+
+def test_out_of_memory_names_the_batch_settings_and_keeps_checkpoints(tmp_path, monkeypatch):
+    _failing_from(3, "RESOURCE_EXHAUSTED: Out of memory while trying to allocate 9.10GiB.\ndetails", monkeypatch)
+    with pytest.raises(DeviceMemoryError) as caught:
+        train(mlp_task(make_batches(4, 8)), _config(6, accum_steps=2), tmp_path)
+    devices = jax.device_count()
+    message = str(caught.value)
+    assert f"training step 3 ran out of device memory (the last good checkpoint is step 2 in {tmp_path}" in message
+    assert (f"train.batch_size=8 over {devices} device(s) with train.accum_steps=2 is a micro-batch of "
+            f"{8 // devices // 2} a device") in message
+    assert message.endswith("XLA said: RESOURCE_EXHAUSTED: Out of memory while trying to allocate 9.10GiB.")
+    assert Checkpointer(tmp_path / "checkpoints").all_steps() == [2]
+
+
+def test_other_runtime_errors_pass_through(tmp_path, monkeypatch):
+    _failing_from(1, "INTERNAL: something else", monkeypatch)
+    with pytest.raises(jax.errors.JaxRuntimeError, match="INTERNAL: something else"):
+        train(mlp_task(make_batches(2, 8)), _config(2), tmp_path)

@@ -2,9 +2,9 @@
 
 The loop owns everything a run needs besides the model: data-parallel placement, the optimizer,
 checkpoints (every N steps and at the end, exact resume), metrics.jsonl / TensorBoard / progress
-bar, and a clear stop on a non-finite loss. The VLA wiring (model, action codec, composite loss,
-offline evaluation) is one `Task` built in `vla_jax.train.vla_task`; the tests drive the same
-loop with a small MLP task.
+bar, and a clear stop on a non-finite loss or on a step that does not fit the devices' memory.
+The VLA wiring (model, action codec, composite loss, offline evaluation) is one `Task` built in
+`vla_jax.train.vla_task`; the tests drive the same loop with a small MLP task.
 """
 
 from __future__ import annotations
@@ -52,6 +52,27 @@ class Task:
 
 class NonFiniteLossError(FloatingPointError):
     """Training stopped on a NaN/inf loss; the message names the step and the last good checkpoint."""
+
+
+class DeviceMemoryError(MemoryError):
+    """A training step did not fit the devices' memory; the message names the batch settings to change."""
+
+
+def _last_good(checkpoints: Checkpointer, last_saved: int | None) -> str:
+    checkpoints.wait()
+    return (f"the last good checkpoint is step {last_saved} in {checkpoints.directory}"
+            if last_saved is not None else "no checkpoint was written before it")
+
+
+def _out_of_memory(err: Exception, step: int, config: TrainConfig, devices: int, where: str) -> DeviceMemoryError:
+    per_device = config.batch_size // devices
+    return DeviceMemoryError(
+        f"training step {step} ran out of device memory ({where}): train.batch_size={config.batch_size} "
+        f"over {devices} device(s) with train.accum_steps={config.accum_steps} is a micro-batch of "
+        f"{per_device // config.accum_steps} a device. Raise train.accum_steps (a divisor of {per_device}), "
+        "lower train.batch_size, or recompute more in the backward pass (the VLA's "
+        f"model.llm.remat_policy=nothing_saveable). XLA said: {str(err).splitlines()[0]}"
+    )
 
 
 @dataclasses.dataclass
@@ -117,15 +138,18 @@ def train(
     last_saved = checkpoints.latest_step()
     try:
         for step in range(start + 1, config.steps + 1):
-            state, metrics = step_fn(state, parallel.shard_batch(next(task.batches)))
-            metrics = {k: float(v) for k, v in parallel.fetch(metrics).items()}
+            try:
+                state, metrics = step_fn(state, parallel.shard_batch(next(task.batches)))
+                metrics = {k: float(v) for k, v in parallel.fetch(metrics).items()}
+            except jax.errors.JaxRuntimeError as err:
+                if "RESOURCE_EXHAUSTED" not in str(err):
+                    raise
+                raise _out_of_memory(err, step, config, parallel.num_devices,
+                                     _last_good(checkpoints, last_saved)) from err
             if not math.isfinite(metrics["loss"]):
-                checkpoints.wait()
-                where = (f"the last good checkpoint is step {last_saved} in {checkpoints.directory}"
-                         if last_saved is not None else "no checkpoint was written before it")
                 raise NonFiniteLossError(
-                    f"non-finite loss {metrics['loss']} at step {step}; training stopped ({where}). "
-                    f"Terms: {metrics}"
+                    f"non-finite loss {metrics['loss']} at step {step}; training stopped "
+                    f"({_last_good(checkpoints, last_saved)}). Terms: {metrics}"
                 )
             window.append(metrics)
             if step % config.log_every == 0 or step == config.steps:
