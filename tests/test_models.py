@@ -86,33 +86,6 @@ def test_fused_projections_equal_separate_ones(params):
         llama.fuse_projections(params["llm"])
 
 
-def test_folded_norms_equal_the_norms(params):
-    """Each layer's RMSNorm weights folded into the kernels they feed compute the same actions, with
-    separate or fused projections; a folded kernel is the weight times each row; only the final norm
-    is left; either layer layout folds alike; adapters are refused."""
-    batch = random_batch(TINY)
-    merged = lora.merge_lora(randomise(params, lambda k: k[-1] == "lora_b", scale=0.05), TINY.lora)
-    trained = randomise(merged, lambda k: k[-2] in llama.NORM_INPUTS, seed=2)  # weights ~N(0, 0.25)
-    assert not np.allclose(actions(trained, batch), actions(merged, batch), atol=1e-4)  # the norms act
-    cfg = TINY.llm
-    folded = llama.fold_norms(trained["llm"])
-    flat = traverse_util.flatten_dict(folded)
-    assert ("norm", "weight") in flat and not any(k[-2] in llama.NORM_INPUTS for k in flat)
-    layer = trained["llm"]["layers_1"]
-    np.testing.assert_allclose(folded["layers_1"]["mlp"]["up_proj"]["kernel"],
-                               layer["mlp_norm"]["weight"][:, None] * layer["mlp"]["up_proj"]["kernel"], rtol=1e-6)
-    reference = actions(trained, batch)
-    for fused in (False, True):
-        config = dataclasses.replace(TINY, llm=dataclasses.replace(cfg, folded_norms=True, fused_projections=fused))
-        tree = llama.fold_norms(llama.fuse_projections(trained["llm"]) if fused else trained["llm"])
-        np.testing.assert_allclose(actions({**trained, "llm": tree}, batch, config), reference, atol=1e-5, rtol=1e-5)
-    stacked = llama.fold_norms(llama.to_layer_layout(trained["llm"], scan_layers=True))
-    np.testing.assert_array_equal(stacked["layers"]["attn"]["k_proj"]["kernel"][1],
-                                  folded["layers_1"]["attn"]["k_proj"]["kernel"])
-    with pytest.raises(ValueError, match="fold_norms: LoRA adapters present.*merge them first"):
-        llama.fold_norms(params["llm"])
-
-
 def test_fused_film_equals_per_block_film(params):
     """Every block's FiLM joined into one product per ViT computes the same actions; its kernel
     holds block i's gamma then beta in columns [2iD, (2i+2)D); a tree without FiLM is unchanged."""

@@ -54,7 +54,7 @@ from vla_jax.actions.codec import ActionCodec
 from vla_jax.data.transforms import IMAGENET_MEAN, IMAGENET_STD, SIGLIP_MEAN, SIGLIP_STD
 from vla_jax.models import vla
 from vla_jax.models.film import FUSED_FILM, FusedFiLM, fuse_film
-from vla_jax.models.llama import fold_norms, fuse_projections, to_layer_layout
+from vla_jax.models.llama import fuse_projections, to_layer_layout
 from vla_jax.models.lora import merge_lora
 from vla_jax.models.packing import PackedTree, pack
 from vla_jax.models.paired_vits import TOWERS, Pairing, can_pair, pair_vit_params, paired_features
@@ -80,7 +80,7 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
                                    mlp_dim=padded_mlp_dim(vit.mlp_dim))
 
     llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True,
-                              folded_norms=True, last_layer_queries=config.num_action_tokens)
+                              last_layer_queries=config.num_action_tokens)
     return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 
@@ -104,7 +104,7 @@ def inference_params(params: dict, config: vla.VLAConfig) -> dict[str, PackedTre
     dtype = jnp.dtype(config.dtype)
     merged = {name: tree for name, tree in merge_lora(params, config.lora).items() if name != "hand_head"}
     merged = jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, merged)
-    llm = fold_norms(fuse_projections(to_layer_layout(merged["llm"], scan_layers=False)))
+    llm = fuse_projections(to_layer_layout(merged["llm"], scan_layers=False))
     serving = inference_config(config)
     vits = {name: pad_mlp(fuse_film(merged[name]), getattr(serving, name).mlp_dim) for name in TOWERS}
     blocks = {name: {k: v for k, v in vit.items() if k != FUSED_FILM} for name, vit in vits.items()}

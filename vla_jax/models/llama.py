@@ -9,8 +9,7 @@ positions and a boolean attention mask, so the VLA can build its own sequence an
 (`layers_0`, `layers_1`, ...) or one `lax.scan` over stacked weights (`layers`, leading axis =
 layer) with optional rematerialisation, by config (`to_layer_layout` converts between the two).
 Serving fuses each layer's q/k/v and gate/up projections into one product each
-(`fused_projections`, built from trained weights by `fuse_projections`) and folds each layer's two
-RMSNorm weights into the kernels they feed (`folded_norms`, built by `fold_norms`).
+(`fused_projections`, built from trained weights by `fuse_projections`).
 """
 
 from __future__ import annotations
@@ -49,12 +48,6 @@ class LlamaConfig:
     # and the decoder's output [B, N, D]: the serving layout when only the VLA's action block is
     # read (the other tokens' last-layer states feed nothing). None: every token.
     last_layer_queries: int | None = None
-    # Each layer's attn_norm / mlp_norm weight folded into the rows of the kernels it feeds:
-    # RMSNorm(x) @ K == rsqrt(mean(x^2) + eps) * (x @ (weight[:, None] * K)) per token, so the
-    # products read the residual stream itself and the per-token factor rides in the fusions that
-    # read their outputs (rotary, SwiGLU) instead of a normalised copy of the stream being written
-    # and read back. A serving layout (`fold_norms` builds it from trained weights).
-    folded_norms: bool = False
 
     def __post_init__(self):
         if self.width % self.heads or self.heads % self.kv_heads:
@@ -74,24 +67,15 @@ class LlamaConfig:
         return self.width // self.heads
 
 
-def rms_factor(x: jax.Array, eps: float) -> jax.Array:
-    """[..., D] -> float32 [..., 1]: RMSNorm's per-token factor rsqrt(mean(x^2) + eps)."""
-    x32 = x.astype(jnp.float32)
-    return jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + eps)
-
-
 class RMSNorm(nn.Module):
     eps: float
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         weight = self.param("weight", nn.initializers.ones, (x.shape[-1],), jnp.float32)
-        return (weight * (x.astype(jnp.float32) * rms_factor(x, self.eps))).astype(x.dtype)
-
-
-def _rescaled(outputs: tuple[jax.Array, ...], factor: jax.Array | None) -> tuple[jax.Array, ...]:
-    """The products of a folded norm's input (`folded_norms`) times its per-token factor."""
-    return outputs if factor is None else tuple((y * factor).astype(y.dtype) for y in outputs)
+        x32 = x.astype(jnp.float32)
+        normed = x32 * jax.lax.rsqrt(jnp.mean(x32 * x32, axis=-1, keepdims=True) + self.eps)
+        return (weight * normed).astype(x.dtype)
 
 
 def rotary_tables(positions: jax.Array, head_dim: int, theta: float) -> tuple[jax.Array, jax.Array]:
@@ -116,10 +100,9 @@ class Attention(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array,
-                 queries: int | None = None, factor: jax.Array | None = None) -> jax.Array:
+                 queries: int | None = None) -> jax.Array:
         """[B, T, D] -> [B, T, D], or [B, queries, D]: the last `queries` tokens' outputs only
-        (keys and values still span every token). `factor` [B, T, 1]: the folded norm's
-        (`folded_norms`), x then being the un-normalised stream."""
+        (keys and values still span every token)."""
         cfg = self.config
         b, t, _ = x.shape
         e = cfg.head_dim
@@ -131,7 +114,6 @@ class Attention(nn.Module):
             q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(x)
             k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(x)
             v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
-        q, k, v = _rescaled((q, k, v), factor)
         cos, sin = rotary
         k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
         if queries is not None:
@@ -150,8 +132,7 @@ class SwiGLU(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, factor: jax.Array | None = None) -> jax.Array:
-        """`factor`: the folded norm's per-token factor, as in `Attention`."""
+    def __call__(self, x: jax.Array) -> jax.Array:
         cfg = self.config
         if cfg.fused_projections:
             gate, up = jnp.split(Dense(2 * cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype,
@@ -159,7 +140,6 @@ class SwiGLU(nn.Module):
         else:
             gate = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="gate_proj")(x)
             up = Dense(cfg.mlp_dim, self.lora, use_bias=False, dtype=self.dtype, name="up_proj")(x)
-        gate, up = _rescaled((gate, up), factor)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="down_proj")(jax.nn.silu(gate) * up)
 
 
@@ -172,16 +152,10 @@ class LlamaBlock(nn.Module):
     def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array, queries: int | None = None):
         """`queries`: compute only the last `queries` tokens' outputs (see Attention)."""
         cfg = self.config
-
-        def norm(x, name):  # the products' input and the factor still to apply to their outputs
-            if cfg.folded_norms:
-                return x, rms_factor(x, cfg.norm_eps)
-            return RMSNorm(cfg.norm_eps, name=name)(x), None
-
-        normed, factor = norm(x, "attn_norm")
-        attended = Attention(cfg, self.lora, self.dtype, name="attn")(normed, rotary, mask, queries, factor)
+        attended = Attention(cfg, self.lora, self.dtype, name="attn")(
+            RMSNorm(cfg.norm_eps, name="attn_norm")(x), rotary, mask, queries)
         x = (x if queries is None else x[:, -queries:]) + attended
-        x = x + SwiGLU(cfg, self.lora, self.dtype, name="mlp")(*norm(x, "mlp_norm"))
+        x = x + SwiGLU(cfg, self.lora, self.dtype, name="mlp")(RMSNorm(cfg.norm_eps, name="mlp_norm")(x))
         return x, None
 
 
@@ -258,21 +232,14 @@ FUSED_PROJECTIONS = {("attn", "qkv_proj"): ("q_proj", "k_proj", "v_proj"),
                      ("mlp", "gate_up_proj"): ("gate_proj", "up_proj")}
 
 
-def _flat_merged(llm_params: dict, caller: str) -> dict:
-    """The flattened tree, refused while it holds LoRA adapters: a serving layout changes the
-    kernels they adapt."""
-    flat = traverse_util.flatten_dict(llm_params)
-    adapters = ["/".join(k) for k in flat if k[-1] in LORA_LEAVES]
-    if adapters:
-        raise ValueError(f"{caller}: LoRA adapters present ({adapters[0]}, ...); merge them first")
-    return flat
-
-
 def fuse_projections(llm_params: dict) -> dict:
     """The `fused_projections` layout of a Llama tree (either layer layout): each layer's q/k/v
     kernels joined along the output axis into `qkv_proj`, gate/up into `gate_up_proj`. Merge LoRA
     first (`lora.merge_lora`): one adapter per fused product is not the model that was trained."""
-    flat = _flat_merged(llm_params, "fuse_projections")
+    flat = traverse_util.flatten_dict(llm_params)
+    adapters = ["/".join(k) for k in flat if k[-1] in LORA_LEAVES]
+    if adapters:
+        raise ValueError(f"fuse_projections: LoRA adapters present ({adapters[0]}, ...); merge them first")
     fused = dict(flat)
     for key in flat:
         for (block, name), parts in FUSED_PROJECTIONS.items():
@@ -281,26 +248,3 @@ def fuse_projections(llm_params: dict) -> dict:
                 fused[layer + (name, "kernel")] = jnp.concatenate(
                     [fused.pop(layer + (part, "kernel")) for part in parts], axis=-1)
     return traverse_util.unflatten_dict(fused)
-
-
-# Each layer's norms and the kernels they feed, in either projection layout.
-NORM_INPUTS = {"attn_norm": ("attn", ("q_proj", "k_proj", "v_proj", "qkv_proj")),
-               "mlp_norm": ("mlp", ("gate_proj", "up_proj", "gate_up_proj"))}
-
-
-def fold_norms(llm_params: dict) -> dict:
-    """The `folded_norms` layout of a Llama tree (either layer or projection layout): each layer's
-    attn_norm / mlp_norm weight multiplied into the rows of the kernels it feeds (in float32, then
-    back to the kernel's dtype) and dropped; the final norm stays. Merge LoRA first."""
-    flat = _flat_merged(llm_params, "fold_norms")
-    folded = dict(flat)
-    for key in flat:
-        if key[-1] == "weight" and key[-2] in NORM_INPUTS:
-            block, names = NORM_INPUTS[key[-2]]
-            weight = folded.pop(key).astype(jnp.float32)[..., :, None]
-            for name in names:
-                kernel_key = key[:-2] + (block, name, "kernel")
-                if kernel_key in folded:
-                    kernel = folded[kernel_key]
-                    folded[kernel_key] = (weight * kernel.astype(jnp.float32)).astype(kernel.dtype)
-    return traverse_util.unflatten_dict(folded)
