@@ -1,8 +1,8 @@
 """`--size tiny|small|paper`: the model size and the run length and data volume that suit it.
 
 tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
-`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation: 14 min 20 s on
-two cores; 20 min 26 s on a slower day of the same machine type, docs/STATUS.md) to beat the
+`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation: 14 min 20 s to
+20 min 26 s on two cores of the same machine type, docs/STATUS.md) to beat the
 trivial baselines on every error: 1600 steps of batch 16 (~6 epochs of the 80-episode dataset)
 take the position, hand-joint and compact-space errors to 28-49 % of the better baseline's and
 the end-effector rotation to 77-83 %. The rotation is the slow one: the
