@@ -8,7 +8,9 @@ normalisation, SigLIP, DINOv2, projector, LLaMA, action head, codec decode); the
 from host numpy to a host numpy [1, K, 23] chunk, with the same prompt every call (as in an
 episode: the modulations are computed once). Also timed: the same with a prompt that changes every
 call ("predict_new_prompt", the modulations computed each time) and on inputs already on the
-device ("device"), which separates the transfers from the model. The floor is the call's matmul FLOPs (vla_jax.models.flops,
+device ("device"), which separates the transfers from the model; and, unprofiled, where a call's
+host time goes ("host_split": each program's dispatch, the call until it returns, the wait for the
+chunk). The floor is the call's matmul FLOPs (vla_jax.models.flops,
 counted on the serving config the call runs) over the card's bf16 matmul rate measured in the same
 run (bf16 outputs, as the model's products; the float32-output rate of earlier sessions is
 recorded beside it).
@@ -18,8 +20,10 @@ from __future__ import annotations
 
 import argparse
 import collections
+import copy
 import dataclasses
 import itertools
+import statistics
 import time
 
 import jax
@@ -73,6 +77,37 @@ def build_params(config: vla.VLAConfig, seed: int) -> tuple[dict, float]:
     return params, time.perf_counter() - start
 
 
+def host_split(compiled: inference.Predict, params: dict, observation: dict, iters: int) -> dict:
+    """Where a call's host time goes, unprofiled: median seconds over `iters` calls of each
+    program's dispatch until it returns (asynchronously; the GPU starts inside the first one's, and
+    a program the call skips counts 0), of the whole call until it returns the unready chunk, and
+    of the wait for the chunk after that. The programs are `compiled`'s own, wrapped by a clock."""
+    spent: dict[str, float] = {}
+
+    def clocked(stage, program):
+        def call(*args):
+            start = time.perf_counter()
+            out = program(*args)
+            spent[stage] = spent.get(stage, 0.0) + time.perf_counter() - start
+            return out
+        return call
+
+    timed = copy.copy(compiled)
+    timed.programs = {stage: clocked(stage, program) for stage, program in compiled.programs.items()}
+    samples = collections.defaultdict(list)
+    for _ in range(iters):
+        spent.clear()
+        start = time.perf_counter()
+        chunk = timed(params, observation)
+        returned = time.perf_counter()
+        np.asarray(chunk)
+        samples["wait_s"].append(time.perf_counter() - returned)
+        samples["call_returns_s"].append(returned - start)
+        for stage in compiled.programs:
+            samples[f"{stage}_dispatch_s"].append(spent.get(stage, 0.0))
+    return {key: statistics.median(values) for key, values in samples.items()}
+
+
 def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, rate_tflops: float,
           variant: str | None = None) -> dict:
     """One image count's row; `variant` (a --variant name) labels the printout and skips the profile."""
@@ -91,6 +126,8 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     on_device = jax.device_put(observation)
     device = time_calls(lambda: compiled(params, on_device), jax.block_until_ready,
                         warmup=args.warmup, iters=args.iters, desc=f"device {num_images} img")
+    split = {"host_inputs": host_split(compiled, params, observation, args.iters),
+             "device_inputs": host_split(compiled, params, on_device, args.iters)}
     out = np.asarray(compiled(params, observation))
     products = flops.matmuls(inference.inference_config(config), batch_size=1, num_images=num_images,
                              prompt_length=args.prompt_length, lora=False, hand_head=False)
@@ -100,7 +137,7 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
         by_stage[op.name.split("/")[0]] += op.forward
     floor_s = count / (rate_tflops * 1e12)
     row = {"images": num_images, "batch": 1, "compile_s": compile_s, "predict": host, "device": device,
-           "predict_new_prompt": new_prompt,
+           "predict_new_prompt": new_prompt, "host_split": split,
            "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "flops": count,
            "flops_by_stage": dict(by_stage),
            "floor_s": floor_s, "ratio_to_floor": host["median_s"] / floor_s,
@@ -109,6 +146,9 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     print(f"infer {label}images={num_images}  predict {1e3 * host['median_s']:.2f} ms  device {1e3 * device['median_s']:.2f} ms  "
           f"new prompt each call {1e3 * new_prompt['median_s']:.2f} ms  "
           f"floor {1e3 * floor_s:.2f} ms  ratio {row['ratio_to_floor']:.2f}  compile {compile_s:.0f} s")
+    for inputs, parts in split.items():
+        print(f"infer {label}images={num_images}  host split, {inputs}: "
+              + "  ".join(f"{key[:-2]} {1e3 * value:.3f} ms" for key, value in parts.items()))
     if args.profile and num_images == args.profile_images and variant is None:
         jax.profiler.start_trace(args.profile, create_perfetto_trace=True)
         for _ in range(3):

@@ -50,6 +50,11 @@ def test_bench_infer_tiny(tmp_path):
     assert set(row["flops_by_stage"]) == {"siglip", "dino", "projector", "proprio_projector", "llm", "action_head"}
     assert sum(row["flops_by_stage"].values()) == row["flops"]
     assert record["matmul_tflops"] > 0
+    # The host split: the repeated prompt skips the condition program; the other two dispatch.
+    for parts in row["host_split"].values():
+        assert parts["condition_dispatch_s"] == 0.0
+        assert parts["encode_dispatch_s"] > 0 and parts["decode_dispatch_s"] > 0 and parts["wait_s"] >= 0
+        assert parts["call_returns_s"] >= max(parts["encode_dispatch_s"], parts["decode_dispatch_s"])
 
 
 def test_parse_variant_types_values_and_rejects_malformed_specs():
