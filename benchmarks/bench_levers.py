@@ -2,10 +2,12 @@
 
     python benchmarks/bench_levers.py --out levers.json
 
-- `attention`: the LLM's attention at the VLA's 2-image shape (batch 1, 695 tokens, 32 heads of
+- `attention`: the LLM's attention at the VLA's 2-image shape (batch 1, 706 tokens, 32 heads of
   128, bf16), `depth` calls chained in one program, per call: the VLA's boolean mask (prefix causal,
-  action block bidirectional), plain causal, no mask, and the same mask computed as two calls (the
-  prefix causal over itself; the action queries over every key) whose outputs are joined.
+  action block bidirectional), plain causal, no mask, the same mask computed as two calls (the
+  prefix causal over itself; the action queries over every key) whose outputs are joined, and the
+  same mask in `vla_jax.models.pallas_attention`'s kernel at each `--tilings` tiling (on the CPU
+  through Pallas' interpreter).
 - `arguments`: host dispatch of one compiled call against the number of argument buffers it takes
   (a program that adds 1 to its first argument), so a per-buffer cost can be read off.
 - `stacked`: `depth` chained [T, D] x [D, D] products with each kernel its own argument, against
@@ -29,21 +31,26 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.harness import environment, jax_device_info, random_params, time_calls, write_json
-from vla_jax.models import inference
+from vla_jax.models import inference, pallas_attention
 from vla_jax.models.lora import LoRAConfig
+from vla_jax.models.masking import AttentionMask
 from vla_jax.models.paired_vits import TOWERS, Pairing, pair_vit_params, paired_features
 from vla_jax.models.sizes import get_config
 from vla_jax.models.vit import ViT
 
 
-def attention_variants(t: int, actions: int, heads: int, head_dim: int, implementation: str | None):
+def attention_variants(t: int, actions: int, heads: int, head_dim: int, implementation: str | None,
+                       tilings: list[pallas_attention.Tiling], interpret: bool):
     """name -> f(q, k, v) -> [1, t, heads, head_dim]; every variant but 'causal'/'none' is the VLA mask."""
     prefix = t - actions
-    index = np.arange(t)
-    mask = jnp.asarray((index[None, :] <= index[:, None]) | (index >= prefix)[:, None])[None, None]
+    vla_mask = AttentionMask(jnp.ones((1, t), bool), actions)
+    mask = vla_mask.dense()
 
     def attend(q, k, v, **kw):
         return jax.nn.dot_product_attention(q, k, v, implementation=implementation, **kw)
+
+    def kernel(tiling):
+        return lambda q, k, v: pallas_attention.vla_attention(q, k, v, vla_mask, tiling, interpret)
 
     return {
         "vla_mask": lambda q, k, v: attend(q, k, v, mask=mask),
@@ -51,15 +58,32 @@ def attention_variants(t: int, actions: int, heads: int, head_dim: int, implemen
         "none": lambda q, k, v: attend(q, k, v),
         "split": lambda q, k, v: jnp.concatenate(
             [attend(q[:, :prefix], k[:, :prefix], v[:, :prefix], is_causal=True), attend(q[:, prefix:], k, v)], axis=1),
+        **{f"pallas_{tiling_name(tiling)}": kernel(tiling) for tiling in tilings},
     }
+
+
+def tiling_name(tiling: pallas_attention.Tiling) -> str:
+    return f"{tiling.block_q}x{tiling.block_k}w{tiling.num_warps}s{tiling.num_stages}"
+
+
+def parse_tiling(text: str) -> pallas_attention.Tiling:
+    """'64x64w4s2' -> Tiling(64, 64, num_warps=4, num_stages=2)."""
+    try:
+        blocks, rest = text.split("w")
+        block_q, block_k = blocks.split("x")
+        warps, stages = rest.split("s")
+        return pallas_attention.Tiling(int(block_q), int(block_k), int(warps), int(stages))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"--tilings: {text!r} is not of the form 64x64w4s2 ({error})") from None
 
 
 def bench_attention(args, on_cpu: bool) -> dict:
     t, actions, heads, e = (64, 16, 4, 32) if on_cpu else (args.tokens, args.action_tokens, 32, 128)
     implementation = None if on_cpu else "cudnn"
+    tilings = [pallas_attention.Tiling(16, 32, 4, 2)] if on_cpu else args.tilings
     keys = jax.random.split(jax.random.key(0), 3)
     q, k, v = (jax.random.normal(key, (1, t, heads, e), jnp.bfloat16) for key in keys)
-    variants = attention_variants(t, actions, heads, e, implementation)
+    variants = attention_variants(t, actions, heads, e, implementation, tilings, interpret=on_cpu)
     reference = None
     rows = {}
     for name, fn in variants.items():
@@ -67,7 +91,14 @@ def bench_attention(args, on_cpu: bool) -> dict:
             for _ in range(args.depth):
                 q = fn(q, k, v)
             return q
-        compiled = jax.jit(chained).lower(q, k, v).compile()
+        try:
+            compiled = jax.jit(chained).lower(q, k, v).compile()
+        except Exception as error:  # a tiling the GPU's Triton rejects (shared memory, registers) is a result
+            if not name.startswith("pallas_"):
+                raise
+            rows[name] = {"error": f"{type(error).__name__}: {str(error)[:400]}"}
+            print(f"attention {name:9s} failed to compile: {rows[name]['error']}")
+            continue
         timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
         out = np.asarray(compiled(q, k, v), np.float32)
         if name == "vla_mask":
@@ -168,9 +199,12 @@ LEVERS = {"attention": bench_attention, "arguments": lambda args, on_cpu: bench_
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tokens", type=int, default=695, help="the LLM sequence at 2 images and a 32-token prompt")
+    parser.add_argument("--tokens", type=int, default=706, help="the LLM sequence at 2 images and a 32-token prompt")
     parser.add_argument("--action-tokens", type=int, default=160)
     parser.add_argument("--depth", type=int, default=32)
+    parser.add_argument("--tilings", type=parse_tiling, nargs="*",
+                        default=[parse_tiling(x) for x in ("64x64w4s2", "128x64w8s2", "128x128w8s2", "64x128w4s3")],
+                        help="attention: the Pallas kernel's tilings on the GPU (block_q x block_k, warps, stages)")
     parser.add_argument("--iters", type=int, default=50)
     parser.add_argument("--argument-counts", type=int, nargs="*", default=[1, 64, 256, 512, 1024])
     parser.add_argument("--images", type=int, default=2, help="paired_vits: images per call")

@@ -72,6 +72,9 @@ def test_bench_levers_tiny(tmp_path):
     # The split computes the VLA mask: the same keys per query, only the masked ones left out.
     assert attention["split"]["max_abs_diff_to_vla_mask"] < 1e-2  # bf16 outputs
     assert all(row["per_call_us"] > 0 for row in attention.values())
+    # The Pallas kernel (through the interpreter on the CPU) computes the VLA mask too.
+    (kernel,) = [row for name, row in attention.items() if name.startswith("pallas_")]
+    assert kernel["max_abs_diff_to_vla_mask"] < 1e-2
     assert set(record["arguments"]["us_per_call"]) == {"1", "8"}
     assert all(row["max_abs_diff_to_separate"] == 0.0 for row in record["stacked"]["variants"].values())
     # The paired serving encoders compute the two ViTs' features (tests/test_paired_vits.py checks

@@ -53,15 +53,15 @@ def test_a_scanned_training_layout_predicts_what_the_unrolled_one_does():
     np.testing.assert_allclose(np.asarray(served), np.asarray(reference), rtol=1e-5, atol=1e-5)
 
 
-def test_inference_config_unrolls_and_gives_the_vits_the_llms_attention():
+def test_inference_config_unrolls_and_serves_the_llm_on_the_kernel_and_the_vits_on_cudnn():
     """The `paper` preset trains scanned, rematerialised layers with XLA's attention in the ViTs
     (cuDNN's backward rejects their 261 tokens); serving unrolls, drops remat, and runs every
-    encoder on cuDNN's forward."""
+    encoder on cuDNN's forward and the LLM on the VLA-mask kernel."""
     trained = plan(EXPERIMENTS.get("paper"), ARMS, SIZES, Launch())[0][1].model
     assert trained.llm.scan_layers and trained.siglip.attention == trained.dino.attention == "xla"
     served = inference.inference_config(trained)
     assert not served.llm.scan_layers and served.llm.remat_policy is None
-    assert served.llm.attention == served.siglip.attention == served.dino.attention == "cudnn"
+    assert served.siglip.attention == served.dino.attention == "cudnn" and served.llm.attention == "pallas"
     assert dataclasses.replace(served, llm=trained.llm, siglip=trained.siglip, dino=trained.dino) == trained
 
 
@@ -113,3 +113,19 @@ def test_a_model_without_film_serves_without_the_condition_program():
     reference = codec.decode(outputs["actions"], observation["proprio"][:, -1])
     np.testing.assert_allclose(np.asarray(inference.Predict(config, codec)(served, observation)), np.asarray(reference),
                                rtol=1e-4, atol=1e-4)
+
+
+def test_predict_on_the_vla_mask_kernel_equals_predict_on_xlas_attention():
+    """An LLM trained on the kernel serves on it (through Pallas' interpreter on the CPU): the
+    chunk XLA's attention gives, a padded prompt included."""
+    config = LORA_TINY
+    kernel = dataclasses.replace(config, llm=dataclasses.replace(config.llm, attention="pallas"))
+    assert inference.inference_config(kernel).llm.attention == "pallas"
+    params = harness.random_params(jax.eval_shape(lambda: vla.init(jax.random.key(3), config)), seed=8, scale=0.05)
+    codec = bench_infer.synthetic_codec(config.action_dim)
+    observation = bench_infer.synthetic_observation(config, num_images=2, prompt_length=5, seed=2)
+    observation["token_mask"] = observation["token_mask"].copy()
+    observation["token_mask"][:, -2:] = False
+    chunks = [np.asarray(inference.Predict(c, codec)(inference.inference_params(params, c), observation))
+              for c in (config, kernel)]
+    np.testing.assert_allclose(chunks[1], chunks[0], rtol=1e-4, atol=1e-4)

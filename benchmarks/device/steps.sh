@@ -7,7 +7,7 @@ R=$OUT/r; mkdir -p $R
 pack() { tar czf $OUT/results.tar.gz -C $OUT r; }
 step() { local name=$1 limit=$2; shift 2; echo "=== $name $(date +%T)"; local t0=$SECONDS
   timeout $limit "$@" > $R/$name.log 2>&1; echo "rc=$? ${name} $((SECONDS-t0))s" | tee -a $R/summary.txt
-  grep -aE "^(peer|infer|train|bf16|largest|sim|parameters|plan|paired)" $R/$name.log; tail -2 $R/$name.log; pack; }
+  grep -aE "^(peer|infer|train|bf16|largest|sim|parameters|plan|paired|attention)" $R/$name.log; tail -2 $R/$name.log; pack; }
 # `profiled_infer LIMIT_S CMD...`: the step "infer", CMD (a bench_infer command line) with a perfetto
 # profile and the serving programs' optimised HLO dumped, both kept in $R (infer_trace.json.gz,
 # predict_<program>_after_optimizations.txt.gz) for benchmarks/trace_summary.py.

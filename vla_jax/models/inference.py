@@ -74,13 +74,18 @@ def inference_config(config: vla.VLAConfig) -> vla.VLAConfig:
     other tokens' last states when the hand head is off), each ViT's FiLM in one product, its MLP
     widened to a multiple of `vit.MLP_MULTIPLE` where cheap, and the ViTs on the LLM's attention
     implementation (the `paper` preset trains them on XLA's only because cuDNN's flash backward
-    rejects their 261 tokens; the forward takes them)."""
+    rejects their 261 tokens; the forward takes them). Where the LLM trained on cuDNN's kernel (a
+    GPU), it serves on the VLA-mask kernel (`pallas_attention`) and the ViTs on cuDNN's; an LLM
+    trained on that kernel keeps it and its ViTs keep their own attention."""
+    trained = config.llm.attention
+
     def serving_vit(vit: ViTConfig) -> ViTConfig:
-        return dataclasses.replace(vit, attention=config.llm.attention, fused_film=True,
+        return dataclasses.replace(vit, attention=vit.attention if trained == "pallas" else trained, fused_film=True,
                                    mlp_dim=padded_mlp_dim(vit.mlp_dim))
 
     llm = dataclasses.replace(config.llm, scan_layers=False, remat_policy=None, fused_projections=True,
-                              last_layer_queries=config.num_action_tokens)
+                              last_layer_queries=config.num_action_tokens,
+                              attention="pallas" if trained == "cudnn" else trained)
     return dataclasses.replace(config, llm=llm, siglip=serving_vit(config.siglip), dino=serving_vit(config.dino))
 
 

@@ -4,7 +4,8 @@ Array letters: B batch, T tokens, D width, N query heads, G key/value heads, E h
 
 The layout follows transformers' `LlamaForCausalLM` (rotary embedding by `rotate_half` over the two
 halves of each head, which is how HF checkpoints store q/k). The decoder takes input embeddings,
-positions and a boolean attention mask, so the VLA can build its own sequence and mask (vla.py);
+positions and an attention mask (`masking.AttentionMask`), so the VLA can build its own sequence
+and mask (vla.py);
 `logits` adds the LM head for the standalone language model. Layers are either unrolled
 (`layers_0`, `layers_1`, ...) or one `lax.scan` over stacked weights (`layers`, leading axis =
 layer) with optional rematerialisation, by config (`to_layer_layout` converts between the two).
@@ -23,6 +24,8 @@ import jax.numpy as jnp
 from flax import traverse_util
 
 from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
+from vla_jax.models.masking import AttentionMask
+from vla_jax.models.pallas_attention import vla_attention
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,8 +40,11 @@ class LlamaConfig:
     norm_eps: float = 1e-5
     scan_layers: bool = False
     remat_policy: str | None = None  # a name in jax.checkpoint_policies, e.g. "nothing_saveable"
-    # jax.nn.dot_product_attention's implementation: None (JAX's default, XLA's, which materialises
-    # the T x T scores), "xla", or "cudnn" (the fused flash kernel; GPU, bf16/fp16 only).
+    # The attention's implementation: jax.nn.dot_product_attention's None (JAX's default, XLA's,
+    # which materialises the T x T scores), "xla" or "cudnn" (the fused flash kernel; GPU,
+    # bf16/fp16 only; the mask as a dense bias), or "pallas" (`pallas_attention`: the mask computed
+    # in the kernel; GPU through Triton, the CPU through Pallas' interpreter; gradients through
+    # XLA's attention).
     attention: str | None = None
     # q/k/v as one `qkv_proj` and gate/up as one `gate_up_proj` product: the serving layout
     # (`fuse_projections` builds it from trained weights). Training keeps them apart, so each
@@ -53,8 +59,8 @@ class LlamaConfig:
         if self.width % self.heads or self.heads % self.kv_heads:
             raise ValueError(f"LlamaConfig: width {self.width}, heads {self.heads}, kv_heads {self.kv_heads} "
                              "must satisfy width % heads == 0 and heads % kv_heads == 0")
-        if self.attention not in (None, "xla", "cudnn"):
-            raise ValueError(f"LlamaConfig: attention {self.attention!r} must be None, 'xla' or 'cudnn'")
+        if self.attention not in (None, "xla", "cudnn", "pallas"):
+            raise ValueError(f"LlamaConfig: attention {self.attention!r} must be None, 'xla', 'cudnn' or 'pallas'")
         if self.last_layer_queries is not None and (self.scan_layers or self.remat_policy is not None
                                                     or self.last_layer_queries < 1):
             raise ValueError(f"LlamaConfig: last_layer_queries {self.last_layer_queries} is a serving layout: it needs "
@@ -99,10 +105,11 @@ class Attention(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array,
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: AttentionMask | jax.Array,
                  queries: int | None = None) -> jax.Array:
         """[B, T, D] -> [B, T, D], or [B, queries, D]: the last `queries` tokens' outputs only
-        (keys and values still span every token)."""
+        (keys and values still span every token). `mask`: the AttentionMask for "pallas", else
+        its dense [B, 1, T, T] form (`Llama` builds it once for every layer)."""
         cfg = self.config
         b, t, _ = x.shape
         e = cfg.head_dim
@@ -116,12 +123,15 @@ class Attention(nn.Module):
             v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
         cos, sin = rotary
         k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
+        v = v.reshape(b, t, cfg.kv_heads, e)
         if queries is not None:
-            q, cos, sin, mask = q[:, -queries:], cos[:, -queries:], sin[:, -queries:], mask[:, :, -queries:]
+            q, cos, sin = q[:, -queries:], cos[:, -queries:], sin[:, -queries:]
         tq = q.shape[1]
         q = apply_rotary(q.reshape(b, tq, cfg.heads, e), cos, sin)
-        attended = jax.nn.dot_product_attention(q, k, v.reshape(b, t, cfg.kv_heads, e), mask=mask,
-                                                implementation=cfg.attention)
+        if cfg.attention == "pallas":
+            attended = vla_attention(q, k, v, mask)
+        else:
+            attended = jax.nn.dot_product_attention(q, k, v, mask=mask[:, :, t - tq:], implementation=cfg.attention)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
             attended.reshape(b, tq, cfg.heads * e))
 
@@ -149,7 +159,8 @@ class LlamaBlock(nn.Module):
     dtype: Any
 
     @nn.compact
-    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: jax.Array, queries: int | None = None):
+    def __call__(self, x: jax.Array, rotary: tuple[jax.Array, jax.Array], mask: AttentionMask | jax.Array,
+                 queries: int | None = None):
         """`queries`: compute only the last `queries` tokens' outputs (see Attention)."""
         cfg = self.config
         attended = Attention(cfg, self.lora, self.dtype, name="attn")(
@@ -183,11 +194,13 @@ class Llama(nn.Module):
         """[B, T] int -> [B, T, D]."""
         return self.embed_tokens(tokens).astype(self.dtype)
 
-    def __call__(self, embeddings: jax.Array, positions: jax.Array, mask: jax.Array) -> jax.Array:
-        """[B, T, D] inputs, [B, T] positions, [B, 1, T, T] bool mask (query, key) -> [B, T, D] final
-        hidden ([B, last_layer_queries, D], the last tokens', when the config sets it)."""
+    def __call__(self, embeddings: jax.Array, positions: jax.Array, mask: AttentionMask) -> jax.Array:
+        """[B, T, D] inputs, [B, T] positions, the attention mask -> [B, T, D] final hidden
+        ([B, last_layer_queries, D], the last tokens', when the config sets it)."""
         cfg = self.config
         rotary = rotary_tables(positions, cfg.head_dim, cfg.rope_theta)
+        if cfg.attention != "pallas":
+            mask = mask.dense()
         x = embeddings.astype(self.dtype)
         if cfg.scan_layers:
             x, _ = self.layers(x, rotary, mask)
@@ -201,11 +214,8 @@ class Llama(nn.Module):
 
     def causal_lm(self, tokens: jax.Array, token_mask: jax.Array) -> jax.Array:
         """The standalone language model: right-padded [B, T] tokens -> [B, T, V] logits."""
-        t = tokens.shape[1]
-        causal = jnp.tril(jnp.ones((t, t), bool))
-        mask = (causal[None] & token_mask[:, None, :])[:, None]
-        positions = jnp.broadcast_to(jnp.arange(t), tokens.shape)
-        return self.logits(self(self.embed(tokens), positions, mask))
+        positions = jnp.broadcast_to(jnp.arange(tokens.shape[1]), tokens.shape)
+        return self.logits(self(self.embed(tokens), positions, AttentionMask(token_mask)))
 
 
 def to_layer_layout(llm_params: dict, scan_layers: bool) -> dict:

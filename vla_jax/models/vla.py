@@ -36,6 +36,7 @@ from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
 from vla_jax.models.llama import Llama, LlamaConfig
 from vla_jax.models.lora import LoRAConfig
+from vla_jax.models.masking import AttentionMask
 from vla_jax.models.projector import ProprioProjector, VisionProjector
 from vla_jax.models.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_DIM, ProprioNorm, proprio_features
 from vla_jax.models.vit import ViT, ViTConfig
@@ -73,20 +74,15 @@ class VLAConfig:
         return 1 + num_images * self.siglip.num_patches + 1 + prompt_length + self.num_action_tokens
 
 
-def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_tokens: int) -> tuple[jax.Array, jax.Array]:
-    """Positions [B, T] and the boolean attention mask [B, 1, T, T] (query, key) of the VLA sequence.
+def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_tokens: int) -> tuple[jax.Array, AttentionMask]:
+    """Positions [B, T] and the attention mask of the VLA sequence (the action block its tail).
 
     `prefix_length` counts the tokens before the prompt (BOS, patches, proprio), all real.
     """
     b = token_mask.shape[0]
     valid = jnp.concatenate([jnp.ones((b, prefix_length), bool), token_mask.astype(bool),
                              jnp.ones((b, num_action_tokens), bool)], axis=1)
-    t = valid.shape[1]
-    positions = jnp.cumsum(valid, axis=1) - 1
-    index = jnp.arange(t)
-    is_action = index >= t - num_action_tokens
-    sees = (index[None, :] <= index[:, None]) | is_action[:, None]
-    return positions, (sees[None] & valid[:, None, :])[:, None]
+    return jnp.cumsum(valid, axis=1) - 1, AttentionMask(valid, num_action_tokens)
 
 
 class VLA(nn.Module):
