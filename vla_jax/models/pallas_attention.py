@@ -53,7 +53,8 @@ def _kernel(q_ref, k_ref, v_ref, valid_ref, o_ref, *, tiling: Tiling, num_keys: 
             tail: int):
     """One (query block, batch row, head): q_ref [Q, E], k_ref / v_ref [T, E], valid_ref [T] int32."""
     block_q, block_k = tiling.block_q, tiling.block_k
-    first = pl.program_id(0) * block_q
+    # The last query blocks (the action block's, which see every key) are the longest: launched first.
+    first = (pl.num_programs(0) - 1 - pl.program_id(0)) * block_q
     rows = first + jnp.arange(block_q)  # query index in [0, Q)
     in_range = rows < num_queries
     position = rows + (num_keys - num_queries)  # the query's position in the sequence
