@@ -1,10 +1,10 @@
 #!/bin/bash
-# Device call 25 (fifteenth session): call 24's 2-image A/B again, each tree twice, alternated, in
-# one call: the committed tree before the kernel (.perf_alt, c32112b: the LLM on cuDNN's kernel,
-# the mask a bias), the working tree (.perf: the LLM on `pallas_attention`'s kernel, 64 x 64
-# tiles), and the working tree with 128 x 128 tiles and 8 warps (.perf_t, the fastest tiling in
-# call 24's micro-measurement); then the committed tree with a profile, for its GPU span in the
-# same call as the working tree's (call 24's trace).
+# Device call 25 (fifteenth session): call 24's 2-image A/B again in one call, alternated: the
+# committed tree before the kernel (.perf_alt, c32112b: the LLM on cuDNN's kernel, the mask a
+# bias) and the working tree (.perf: the LLM on `pallas_attention`'s kernel, 64 x 64 tiles),
+# twice each, the committed tree's second run with a profile (timed before it is taken) for its GPU
+# span in the same call as the working tree's; last the working tree with 128 x 128 tiles and 8
+# warps (.perf_t, the fastest tiling in call 24's micro-measurement).
 # Prepare: rm -rf .perf .perf_alt .perf_t && mkdir -p .perf .perf_alt \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive c32112b vla_jax benchmarks configs experiments | tar -x -C .perf_alt \
@@ -15,11 +15,10 @@
 source benchmarks/device/steps.sh
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50 --images 2"
 in_tree() { step $1 120 bash -c "cd ../$2 && PYTHONPATH=\$PWD $infer --out $R/$1.json"; }
-for round in 1 2; do
-  in_tree alt$round .perf_alt
-  in_tree own$round .perf
-  in_tree t128_$round .perf_t
-done
+in_tree alt1 .perf_alt
+in_tree own1 .perf
 rm -rf /tmp/prof_alt
-step alt_profile 150 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --profile /tmp/prof_alt --out $R/alt_profile.json"
+step alt2 150 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --profile /tmp/prof_alt --out $R/alt2.json"
 f=$(find /tmp/prof_alt -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/alt_trace.json.gz; pack
+in_tree own2 .perf
+in_tree t128 .perf_t
