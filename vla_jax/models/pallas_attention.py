@@ -2,10 +2,11 @@
 
 The mask is the decoder's (`masking.AttentionMask`, OFT parallel decoding): causal, except that
 the last `tail` positions (the action block) see every key; keys marked invalid (prompt padding)
-are seen by no query. cuDNN's flash kernel can only take that mask as a dense [T, T] bias, which it reads for
-every tile and never skips; here the mask is computed from positions inside the kernel, and each
-query block stops at the last key it may see (a prefix block's causal edge), so the prefix's
-upper triangle costs nothing.
+are seen by no query. cuDNN's flash kernel can only take that mask as a dense [T, T] bias, which
+it reads for every tile and never skips; here the mask is computed from positions inside the
+kernel, and each query block stops at the last key it may see (a prefix block's causal edge), so
+the prefix's upper triangle costs nothing. A query that sees no valid key at all (never the
+VLA's: every query sees BOS) gets a mean of values, not NaN.
 
 Array letters: B batch, T keys (the whole sequence), Q queries (the sequence's last Q positions,
 Q <= T; `LlamaConfig.last_layer_queries`), H query heads, G key/value heads, E head dim.
