@@ -58,6 +58,20 @@ def test_a_later_evaluation_adds_columns(tmp_path):
     assert "success_rate ↑" in md and "0.3750 ± 0.1768" in md
 
 
+def test_one_seed_shows_its_value_without_a_spread(tmp_path):
+    """One seed's spread is unknown, not zero: the table gives the value alone, the CSV no std."""
+    exp = str(tmp_path / "exp")
+    write_evaluation(run_dir(exp, "full", 0), "offline", {"position_m": 0.0125})
+    write_evaluation(run_dir(exp, "+film", 0), "offline", {"position_m": 0.02})
+    write_evaluation(run_dir(exp, "+film", 1), "offline", {"position_m": 0.03})
+    write_results(exp, "exp", "a test", ["full", "+film"])
+    md = open(os.path.join(exp, "results.md")).read()
+    assert "| full | 1 | 0.0125 |" in md and "| +film | 2 | 0.0250 ± 0.0071 |" in md
+    rows = {r["run"]: r for r in csv.DictReader(open(os.path.join(exp, "results.csv")))}
+    assert float(rows["full"]["position_m_mean"]) == pytest.approx(0.0125) and rows["full"]["position_m_std"] == ""
+    assert float(rows["+film"]["position_m_std"]) == pytest.approx(np.std([0.02, 0.03], ddof=1))
+
+
 def test_bad_evaluation_file_is_named(tmp_path):
     exp = str(tmp_path / "exp")
     path = write_evaluation(run_dir(exp, "full", 0), "offline", {"x": 1.0})

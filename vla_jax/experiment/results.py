@@ -58,7 +58,7 @@ class RunRecord:
 @dataclasses.dataclass(frozen=True)
 class Summary:
     mean: float
-    std: float  # sample standard deviation over seeds (0 with one seed)
+    std: float  # sample standard deviation over seeds (0 with one seed; the tables leave it out)
     n: int
 
 
@@ -126,6 +126,13 @@ def _fmt(value: float) -> str:
     return f"{value:.3e}"
 
 
+def _cell(summary: Summary) -> str:
+    """Mean ± sample std; a single seed's value alone (its spread is unknown, not zero)."""
+    if summary.n == 1:
+        return _fmt(summary.mean)
+    return f"{_fmt(summary.mean)} ± {_fmt(summary.std)}"
+
+
 def _header(metric: str) -> str:
     if is_count(metric):
         return metric
@@ -167,15 +174,13 @@ def write_results(
     lines.append("|---|---|" + "---|" * len(columns))
     for arm, metrics in summaries.items():
         n = max(s.n for s in metrics.values())
-        cells = [
-            f"{_fmt(metrics[m].mean)} ± {_fmt(metrics[m].std)}" if m in metrics else "–" for m in columns
-        ]
+        cells = [_cell(metrics[m]) if m in metrics else "–" for m in columns]
         lines.append(f"| {arm} | {n} | " + " | ".join(cells) + " |")
     for name, metrics in baselines.items():
         cells = [_fmt(metrics[m]) if m in metrics else "–" for m in columns]
         lines.append(f"| baseline: {name} | – | " + " | ".join(cells) + " |")
-    lines += ["", f"Mean ± sample std over seeds ({', '.join(map(str, seeds))} per arm); "
-              "↓ lower is better, ↑ higher is better. Baselines are deterministic predictors "
+    lines += ["", f"Mean ± sample std over seeds ({', '.join(map(str, seeds))} per arm; one seed: its value "
+              "alone); ↓ lower is better, ↑ higher is better. Baselines are deterministic predictors "
               "scored on the same validation frames."]
     lines += _baseline_comparison(summaries, baselines, columns)
     if notes:
@@ -192,7 +197,8 @@ def write_results(
             n = max(s.n for s in metrics.values())
             row = [arm, "arm", n]
             for m in columns:
-                row += [metrics[m].mean, metrics[m].std] if m in metrics else ["", ""]
+                summary = metrics.get(m)
+                row += [summary.mean, summary.std if summary.n > 1 else ""] if summary else ["", ""]
             writer.writerow(row)
         for name, metrics in baselines.items():
             row = [name, "baseline", ""]
