@@ -118,7 +118,8 @@ def metric_columns(rows: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return ordered + sorted(present - set(ordered))
 
 
-def _fmt(value: float) -> str:
+def format_value(value: float) -> str:
+    """Four decimals in [1e-3, 1e4) and for 0, else scientific; NaN and inf as Python writes them."""
     if not math.isfinite(value):
         return str(value)
     if value == 0 or 1e-3 <= abs(value) < 1e4:
@@ -126,11 +127,11 @@ def _fmt(value: float) -> str:
     return f"{value:.3e}"
 
 
-def _cell(summary: Summary) -> str:
+def summary_cell(summary: Summary) -> str:
     """Mean ± sample std; a single seed's value alone (its spread is unknown, not zero)."""
     if summary.n == 1:
-        return _fmt(summary.mean)
-    return f"{_fmt(summary.mean)} ± {_fmt(summary.std)}"
+        return format_value(summary.mean)
+    return f"{format_value(summary.mean)} ± {format_value(summary.std)}"
 
 
 def _header(metric: str) -> str:
@@ -174,10 +175,10 @@ def write_results(
     lines.append("|---|---|" + "---|" * len(columns))
     for arm, metrics in summaries.items():
         n = max(s.n for s in metrics.values())
-        cells = [_cell(metrics[m]) if m in metrics else "–" for m in columns]
+        cells = [summary_cell(metrics[m]) if m in metrics else "–" for m in columns]
         lines.append(f"| {arm} | {n} | " + " | ".join(cells) + " |")
     for name, metrics in baselines.items():
-        cells = [_fmt(metrics[m]) if m in metrics else "–" for m in columns]
+        cells = [format_value(metrics[m]) if m in metrics else "–" for m in columns]
         lines.append(f"| baseline: {name} | – | " + " | ".join(cells) + " |")
     lines += ["", f"Mean ± sample std over seeds ({', '.join(map(str, seeds))} per arm; one seed: its value "
               "alone); ↓ lower is better, ↑ higher is better. Baselines are deterministic predictors "
