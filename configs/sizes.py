@@ -56,9 +56,12 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
     "train.frozen_dtype": "float32",
     "model.lora.rank": 0,  # trained from scratch: adapters on random weights would be pointless
     "eval.max_frames": 1024,
-    # Closed loop: 8 worlds per (task, collaborator) at the recording size, whole chunks open loop
-    # (a policy query per 1.6 s), so every arm's rollout costs well under a minute here.
+    # Closed loop: 8 worlds per (task, collaborator) at the recording size, each arm's rollout well
+    # under a minute here. Chunks temporally ensembled (a query every control step): the `full` arm
+    # of this preset's ablation_film picks in 14/32 worlds so, 3/32 playing whole chunks open loop
+    # (docs/EVALUATION.md, "Chunking at the small size").
     "eval.closed_loop.n_worlds": 8,
+    "eval.closed_loop.rollout.chunking.mode": "ensemble",
 }))
 
 # The paper: batch 6 per GPU x 4 H100 = 24, 20 epochs, lr 3e-4, LoRA 32, chunk 16, proprio
