@@ -56,11 +56,11 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
     "train.frozen_dtype": "float32",
     "model.lora.rank": 0,  # trained from scratch: adapters on random weights would be pointless
     "eval.max_frames": 1024,
-    # Closed loop: 8 worlds per (task, collaborator) at the recording size, each arm's rollout well
+    # Closed loop: 16 worlds per (task, collaborator) at the recording size, each arm's rollout
     # under a minute here. Chunks temporally ensembled (a query every control step): the `full` arm
     # of this preset's ablation_film picks in 14/32 worlds so, 3/32 playing whole chunks open loop
     # (docs/EVALUATION.md, "Chunking at the small size").
-    "eval.closed_loop.n_worlds": 8,
+    "eval.closed_loop.n_worlds": 16,
     "eval.closed_loop.rollout.chunking.mode": "ensemble",
 }))
 
