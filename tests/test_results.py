@@ -105,6 +105,21 @@ def test_figures_are_pngs(tmp_path):
         assert open(path, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
 
 
+def test_ablation_error_bars_are_the_spread_over_seeds_or_one_seeds_wilson_interval():
+    S = results.Summary
+    summaries = {
+        "two_seeds": {"position_m": S(0.02, 0.005, 2), "closed_loop/pick/all/success_rate": S(0.5, 0.1, 2)},
+        "one_seed": {"position_m": S(0.03, 0.0, 1), "closed_loop/pick/all/success_rate": S(0.25, 0.0, 1),
+                     "closed_loop/pick/all/success_ci_low": S(0.1, 0.0, 1),
+                     "closed_loop/pick/all/success_ci_high": S(0.5, 0.0, 1)},
+        "no_interval": {"closed_loop/pick/all/success_rate": S(0.25, 0.0, 1)},
+    }
+    arms = list(summaries)
+    np.testing.assert_allclose(figures.error_bars(summaries, arms, "position_m"), [[0.005, 0, 0], [0.005, 0, 0]])
+    np.testing.assert_allclose(figures.error_bars(summaries, arms, "closed_loop/pick/all/success_rate"),
+                               [[0.1, 0.15, 0], [0.1, 0.25, 0]])
+
+
 def test_directions_of_closed_loop_columns_and_what_is_compared_with_the_baselines():
     assert results._header("closed_loop/pick/all/time_to_success_s").endswith("↓")  # sooner is better
     assert results._header("closed_loop/pick/all/success_rate").endswith("↑")

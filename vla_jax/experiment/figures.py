@@ -73,6 +73,31 @@ def plot_curves(
     return _save(fig, path)
 
 
+# One line style per baseline, in the order the baselines come (offline ones first, then the
+# closed-loop ceiling and floors).
+_BASELINE_STYLES = ("--", ":", "-.", (0, (1, 3)), (0, (6, 2, 1, 2, 1, 2)), (0, (8, 3)))
+SUCCESS_SUFFIX = "success_rate"
+
+
+def error_bars(summaries: Mapping[str, Mapping[str, Summary]], arms: Sequence[str], metric: str) -> np.ndarray:
+    """[2, arms] (below, above) bar extents: ± the sample std over seeds; for a success rate of a
+    single seed its Wilson 95 % interval (the `..._ci_low` / `..._ci_high` columns beside it);
+    else none (one seed's spread is unknown)."""
+    bars = np.zeros((2, len(arms)))
+    for i, arm in enumerate(arms):
+        summary = summaries[arm].get(metric)
+        if summary is None:
+            continue
+        if summary.n > 1:
+            bars[:, i] = summary.std
+        elif metric.endswith(SUCCESS_SUFFIX):
+            stem = metric[: -len(SUCCESS_SUFFIX)]
+            low, high = summaries[arm].get(stem + "success_ci_low"), summaries[arm].get(stem + "success_ci_high")
+            if low is not None and high is not None:
+                bars[:, i] = (summary.mean - low.mean, high.mean - summary.mean)
+    return bars
+
+
 def plot_ablation_bars(
     summaries: Mapping[str, Mapping[str, Summary]],
     baselines: Mapping[str, Mapping[str, float]],
@@ -80,7 +105,8 @@ def plot_ablation_bars(
     path: str,
     title: str,
 ) -> str:
-    """The paper's ablation figure: per metric, one bar per arm (± std), baselines as dashed lines."""
+    """The paper's ablation figure: per metric, one bar per arm (`error_bars`), each baseline that
+    has the metric a black line of its own style."""
     metrics = [m for m in metrics if any(m in s for s in summaries.values())]
     cols = min(4, len(metrics))
     rows = -(-len(metrics) // cols)
@@ -89,19 +115,29 @@ def plot_ablation_bars(
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, metric in zip(axes.flat, metrics):
         means = [summaries[a][metric].mean if metric in summaries[a] else np.nan for a in arms]
-        stds = [summaries[a][metric].std if metric in summaries[a] else 0.0 for a in arms]
-        ax.bar(range(len(arms)), means, yerr=stds, color=[colors[i % len(colors)] for i in range(len(arms))], capsize=3)
-        for style, (name, values) in zip(("--", ":", "-."), baselines.items()):
+        bars = error_bars(summaries, arms, metric)
+        ax.bar(range(len(arms)), means, yerr=np.where(bars > 0, bars, np.nan),  # NaN: no whisker at all
+               color=[colors[i % len(colors)] for i in range(len(arms))], capsize=3)
+        for i, (name, values) in enumerate(baselines.items()):
             if metric in values:
-                ax.axhline(values[metric], color="k", linestyle=style, linewidth=1, label=name)
+                ax.axhline(values[metric], color="k", linestyle=_BASELINE_STYLES[i % len(_BASELINE_STYLES)],
+                           linewidth=1, label=name)
+        if metric.endswith(SUCCESS_SUFFIX):
+            ax.set_ylim(0, 1.05)
         ax.set_xticks(range(len(arms)), arms, rotation=30, ha="right", fontsize=8)
         ax.set_title(f"{metric} {'↑' if higher_is_better(metric) else '↓'}", fontsize=9)
         ax.grid(axis="y", alpha=0.3)
-    for ax in list(axes.flat)[len(metrics):]:
+    spare = list(axes.flat)[len(metrics):]
+    for ax in spare:
         ax.axis("off")
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, loc="upper right", fontsize=8)
+    legend = {}
+    for ax in axes.flat:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            legend.setdefault(label, handle)
+    if legend and spare:
+        spare[0].legend(list(legend.values()), list(legend), loc="center", title="baselines", fontsize=8)
+    elif legend:
+        fig.legend(list(legend.values()), list(legend), loc="upper right", fontsize=8)
     fig.suptitle(title)
     return _save(fig, path)
 

@@ -43,11 +43,12 @@ def training_report(experiment: Experiment, labels: Sequence[str], exp_dir: str)
                                          f"{experiment.name}: training losses (mean ± std over seeds)"))
     summaries = summarize(collect_runs(exp_dir, labels))
     baselines = load_baselines(exp_dir)
-    metrics = [m for m in metric_columns(summaries) if m in METRIC_ORDER]
-    if summaries and metrics:
-        paths.append(figures.plot_ablation_bars(summaries, baselines, metrics,
-                                                os.path.join(fig_dir, "ablation.png"),
-                                                f"{experiment.name}: validation metrics"))
+    offline = [m for m in metric_columns(summaries) if m in METRIC_ORDER]
+    closed_loop = [m for m in metric_columns(summaries) if m.endswith("/all/" + figures.SUCCESS_SUFFIX)]
+    if summaries and offline + closed_loop:
+        paths.append(figures.plot_ablation_bars(
+            summaries, baselines, offline + closed_loop, os.path.join(fig_dir, "ablation.png"),
+            f"{experiment.name}: validation metrics" + (" and closed-loop success" if closed_loop else "")))
     if experiment.kind == "overfitting":
         paths.append(_overfitting_figure(experiment, labels, exp_dir, fig_dir))
     notes = [
