@@ -88,8 +88,8 @@ def error_bars(summaries: Mapping[str, Mapping[str, Summary]], arms: Sequence[st
         summary = summaries[arm].get(metric)
         if summary is None:
             continue
-        if summary.n > 1:
-            bars[:, i] = summary.std
+        if summary.spread is not None:
+            bars[:, i] = summary.spread
         elif metric.endswith(SUCCESS_SUFFIX):
             stem = metric[: -len(SUCCESS_SUFFIX)]
             low, high = summaries[arm].get(stem + "success_ci_low"), summaries[arm].get(stem + "success_ci_high")

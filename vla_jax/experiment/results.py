@@ -58,8 +58,13 @@ class RunRecord:
 @dataclasses.dataclass(frozen=True)
 class Summary:
     mean: float
-    std: float  # sample standard deviation over seeds (0 with one seed; the tables leave it out)
+    std: float  # sample standard deviation over seeds (0 with one seed)
     n: int
+
+    @property
+    def spread(self) -> float | None:
+        """The sample std, or None with one seed (its spread is unknown, not zero)."""
+        return self.std if self.n > 1 else None
 
 
 def run_dir(exp_dir: str, arm: str, seed: int) -> str:
@@ -128,10 +133,10 @@ def format_value(value: float) -> str:
 
 
 def summary_cell(summary: Summary) -> str:
-    """Mean ± sample std; a single seed's value alone (its spread is unknown, not zero)."""
-    if summary.n == 1:
+    """Mean ± sample std; a single seed's value alone (`Summary.spread`)."""
+    if summary.spread is None:
         return format_value(summary.mean)
-    return f"{format_value(summary.mean)} ± {format_value(summary.std)}"
+    return f"{format_value(summary.mean)} ± {format_value(summary.spread)}"
 
 
 def _header(metric: str) -> str:
@@ -199,7 +204,7 @@ def write_results(
             row = [arm, "arm", n]
             for m in columns:
                 summary = metrics.get(m)
-                row += [summary.mean, summary.std if summary.n > 1 else ""] if summary else ["", ""]
+                row += [summary.mean, "" if summary.spread is None else summary.spread] if summary else ["", ""]
             writer.writerow(row)
         for name, metrics in baselines.items():
             row = [name, "baseline", ""]
