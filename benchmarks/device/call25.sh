@@ -3,8 +3,9 @@
 # committed tree before the kernel (.perf_alt, c32112b: the LLM on cuDNN's kernel, the mask a
 # bias) and the working tree (.perf: the LLM on `pallas_attention`'s kernel, 64 x 64 tiles),
 # twice each, the committed tree's second run with a profile (timed before it is taken) for its GPU
-# span in the same call as the working tree's; last the working tree with 128 x 128 tiles and 8
-# warps (.perf_t, the fastest tiling in call 24's micro-measurement).
+# span in the same call as the working tree's, the working tree's second run at 1, 2 and 4 images;
+# then the working tree with 128 x 128 tiles and 8 warps (.perf_t, the fastest tiling in call 24's
+# micro-measurement); last the PyTorch peer's forward at 1, 2 and 4 images.
 # Prepare: rm -rf .perf .perf_alt .perf_t && mkdir -p .perf .perf_alt \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive c32112b vla_jax benchmarks configs experiments | tar -x -C .perf_alt \
@@ -20,5 +21,6 @@ in_tree own1 .perf
 rm -rf /tmp/prof_alt
 step alt2 150 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --profile /tmp/prof_alt --out $R/alt2.json"
 f=$(find /tmp/prof_alt -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/alt_trace.json.gz; pack
-in_tree own2 .perf
+step own2 200 bash -c "cd ../.perf && PYTHONPATH=\$PWD ${infer% --images 2} --images 2 1 4 --out $R/own2.json"
 in_tree t128 .perf_t
+step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images --out $R/peer.json
