@@ -5,7 +5,7 @@
 # twice each, the committed tree's second run with a profile (timed before it is taken) for its GPU
 # span in the same call as the working tree's, the working tree's second run at 1, 2 and 4 images;
 # then the working tree with 128 x 128 tiles and 8 warps (.perf_t, the fastest tiling in call 24's
-# micro-measurement); last the PyTorch peer's forward at 1, 2 and 4 images.
+# micro-measurement); then the PyTorch peer's forward at 1, 2 and 4 images; last the action tests on the GPU.
 # Prepare: rm -rf .perf .perf_alt .perf_t && mkdir -p .perf .perf_alt \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive c32112b vla_jax benchmarks configs experiments | tar -x -C .perf_alt \
@@ -24,3 +24,7 @@ f=$(find /tmp/prof_alt -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f
 step own2 200 bash -c "cd ../.perf && PYTHONPATH=\$PWD ${infer% --images 2} --images 2 1 4 --out $R/own2.json"
 in_tree t128 .perf_t
 step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images --out $R/peer.json
+# The action codec, normaliser, loss and metric tests on the GPU (the PCA products' TF32 fix of
+# the first session, not run on a GPU since).
+step gpu_tests 150 bash -c "cd .. && JAX_PLATFORMS=cuda PYTHONPATH=\$PWD python3 -m pytest -q -n0 -p no:cacheprovider \
+  tests/test_codec.py tests/test_rotation.py tests/test_normalize.py tests/test_losses.py tests/test_metrics.py"
