@@ -23,7 +23,7 @@ from vla_jax.models.lora import LoRAConfig, is_lora_path
 from vla_jax.models.sizes import get_config
 from vla_jax.models.trainable import trainable_mask
 from vla_jax.serve import protocol
-from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+from vla_jax.serve.checkpoint_policy import CheckpointPolicy, run_config
 from vla_jax.serve.client import PolicyClient
 from vla_jax.serve.policy import run_policy
 from vla_jax.serve.server import PolicyServer, ServerLimits, ServerThread
@@ -146,6 +146,7 @@ def test_load_restores_a_trainer_checkpoint_and_serves_the_same_chunks(setup, tm
     checkpoints.save(7, state, {"config": to_dict(run), "model": to_dict(model), "stats": stats})
     checkpoints.wait()
     loaded = CheckpointPolicy.load(tmp_path / "run")
+    assert run_config(tmp_path / "run") == run == run_config(tmp_path / "run" / "checkpoints", step=7)
     assert loaded.spec == dataclasses.replace(policy.spec, model_size="tiny")
     obs = observation(2, seed=4)
     np.testing.assert_allclose(run_policy(loaded, obs), run_policy(policy, obs), rtol=1e-6, atol=1e-6)

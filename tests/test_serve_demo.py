@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from vla_jax.control.chunking import ChunkingConfig
-from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT
+from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT, PlannerConfig
+from vla_jax.eval.config import RolloutConfig
 from vla_jax.eval.video import CAPTION_PX
 from vla_jax.serve import protocol
 from vla_jax.serve.demo import DemoConfig, run_demo
@@ -42,3 +43,11 @@ def test_demo_runs_the_episode_through_the_socket_and_writes_the_video(tmp_path)
     assert int(capture.get(cv2.CAP_PROP_FRAME_COUNT)) == 6
     ok, frame = capture.read()
     assert ok and frame.shape[:2] == (2 * 48 + CAPTION_PX, 2 * 48)
+
+
+def test_the_demo_plays_a_run_as_its_closed_loop_evaluation_did():
+    chunking, planner = ChunkingConfig(mode="ensemble", query_every=2), PlannerConfig(lift_height=0.2)
+    rollout = RolloutConfig(chunking=chunking, planner=planner, render_size=64, grasp_distance=0.04, max_steps=9)
+    config = DemoConfig.from_rollout(rollout)
+    assert (config.chunking, config.planner, config.camera_size, config.grasp_distance) == (chunking, planner, 64, 0.04)
+    assert (config.task, config.max_steps) == (DemoConfig.task, DemoConfig.max_steps)  # the demo's own episode

@@ -1,9 +1,8 @@
 #!/bin/bash
-# Device call 25 (fifteenth session): call 24's 2-image A/B again in one call, alternated: the
-# committed tree before the kernel (.perf_alt, c32112b: the LLM on cuDNN's kernel, the mask a
-# bias) and the working tree (.perf: the LLM on `pallas_attention`'s kernel, 64 x 64 tiles),
-# twice each, the committed tree's second run with a profile (timed before it is taken) for its GPU
-# span in the same call as the working tree's, the working tree's second run at 1, 2 and 4 images;
+# Device call 25 (fifteenth session; trimmed in the sixteenth to fit its device time): call 24's
+# 2-image A/B again in one call, alternated: the working tree (.perf: the LLM on
+# `pallas_attention`'s kernel, 64 x 64 tiles), the committed tree before the kernel (.perf_alt,
+# c32112b: the LLM on cuDNN's kernel, the mask a bias), the working tree again at 1, 2 and 4 images;
 # then the working tree with 128 x 128 tiles and 8 warps (.perf_t, the fastest tiling in call 24's
 # micro-measurement); then the PyTorch peer's forward at 1, 2 and 4 images; last the action tests on the GPU.
 # Prepare: rm -rf .perf .perf_alt .perf_t && mkdir -p .perf .perf_alt \
@@ -16,11 +15,8 @@
 source benchmarks/device/steps.sh
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50 --images 2"
 in_tree() { step $1 120 bash -c "cd ../$2 && PYTHONPATH=\$PWD $infer --out $R/$1.json"; }
-in_tree alt1 .perf_alt
 in_tree own1 .perf
-rm -rf /tmp/prof_alt
-step alt2 150 bash -c "cd ../.perf_alt && PYTHONPATH=\$PWD $infer --profile /tmp/prof_alt --out $R/alt2.json"
-f=$(find /tmp/prof_alt -name "*.trace.json.gz" | head -1); [ -n "$f" ] && cp "$f" $R/alt_trace.json.gz; pack
+in_tree alt .perf_alt
 step own2 200 bash -c "cd ../.perf && PYTHONPATH=\$PWD ${infer% --images 2} --images 2 1 4 --out $R/own2.json"
 in_tree t128 .perf_t
 step peer 100 python3 -m benchmarks.bench_peer_torch --size paper --images 1 2 4 --train-images --out $R/peer.json

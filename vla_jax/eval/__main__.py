@@ -18,13 +18,11 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; must precede the first mujoco import
 
-from vla_jax.config.overrides import apply_overrides, from_dict, parse_assignments
+from vla_jax.config.overrides import apply_overrides, parse_assignments
 from vla_jax.eval.policies import TrainedPolicy
 from vla_jax.eval.results import format_table
 from vla_jax.eval.rollout import evaluate
-from vla_jax.experiment.config import RunConfig
-from vla_jax.serve.checkpoint_policy import CheckpointPolicy
-from vla_jax.train.checkpoint import Checkpointer
+from vla_jax.serve.checkpoint_policy import CheckpointPolicy, checkpoints_directory, run_config
 from vla_jax.train.vla_task import closed_loop_config
 
 
@@ -37,9 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a ClosedLoopConfig field, e.g. --set n_worlds=32")
     args = parser.parse_args(argv)
-    run_dir = os.path.abspath(args.checkpoint)
-    checkpoints = os.path.join(run_dir, "checkpoints") if os.path.isdir(os.path.join(run_dir, "checkpoints")) else run_dir
-    run = from_dict(RunConfig, Checkpointer(checkpoints).restore_meta(args.step)["config"], "checkpoint meta 'config'")
+    checkpoints = checkpoints_directory(args.checkpoint)
+    run = run_config(checkpoints, args.step)
     out = args.out or os.path.join(os.path.dirname(checkpoints), "evaluation")
     config = closed_loop_config(run)
     rollout = dataclasses.replace(config.rollout, video_dir=config.rollout.video_dir or os.path.join(out, "videos"))

@@ -37,6 +37,26 @@ from vla_jax.train.state import TrainState, create_train_state
 META_KEYS = ("config", "model", "stats")
 
 
+def checkpoints_directory(checkpoint_dir: str | os.PathLike) -> str:
+    """The ``checkpoints/`` folder of a training run: ``checkpoint_dir`` is the run directory or
+    that folder itself."""
+    directory = os.path.abspath(os.fspath(checkpoint_dir))
+    if os.path.isdir(os.path.join(directory, "checkpoints")):
+        directory = os.path.join(directory, "checkpoints")
+    if not os.path.isdir(directory):
+        raise FileNotFoundError(f"checkpoint {checkpoint_dir}: no such directory")
+    return directory
+
+
+def run_config(checkpoint_dir: str | os.PathLike, step: int | None = None) -> RunConfig:
+    """The run config a checkpoint was trained with (its ``meta`` item; ``step`` None: the latest)."""
+    directory = checkpoints_directory(checkpoint_dir)
+    meta = Checkpointer(directory).restore_meta(step)
+    if "config" not in meta:
+        raise ValueError(f"checkpoint {directory}: meta lacks 'config' (the run config the trainer writes)")
+    return from_dict(RunConfig, meta["config"], "checkpoint meta 'config'")
+
+
 def _fresh_state(run: RunConfig, model: vla.VLAConfig) -> TrainState:
     """The trainer's step-0 state for this run (only its shapes and dtypes are used, via eval_shape)."""
     params = vla.init(jax.random.PRNGKey(0), model)
@@ -97,11 +117,7 @@ class CheckpointPolicy:
         ``checkpoints/`` folder; ``step`` None takes the latest. The run config, model config and
         dataset statistics come from the checkpoint's ``meta`` item, so the policy preprocesses
         and decodes exactly as its training did (byte tokenizer, as the trainer's loader uses)."""
-        directory = os.path.abspath(os.fspath(checkpoint_dir))
-        if os.path.isdir(os.path.join(directory, "checkpoints")):
-            directory = os.path.join(directory, "checkpoints")
-        if not os.path.isdir(directory):
-            raise FileNotFoundError(f"checkpoint {checkpoint_dir}: no such directory")
+        directory = checkpoints_directory(checkpoint_dir)
         checkpoints = Checkpointer(directory)
         if checkpoints.latest_step() is None:
             raise FileNotFoundError(f"checkpoint {directory}: no step folder written by the trainer")

@@ -8,8 +8,13 @@ control step renders the four cameras, sends them through the socket when a chun
 writes a tiled frame (the four views, the current prompt, the round trip) to an mp4 video, with
 the evaluation's own tiling and writer (``vla_jax.eval.video``).
 
+The defaults are the checkpoint's own closed-loop evaluation (``eval.closed_loop.rollout``: how
+chunks are played, the planner, the grasp distance, the recordings' camera resolution), so the
+demo plays the model as its evaluation scored it.
+
 The simulated robot's grasp sensor is the evaluation's (``vla_jax.eval.rollout.planner_inputs``):
-a cube centre within ``grasp_distance`` of the tool centre point. Fields of ``DemoConfig`` are changed with ``--set`` (``--set chunking.mode=ensemble``).
+a cube centre within ``grasp_distance`` of the tool centre point. Fields of ``DemoConfig`` are changed with ``--set``
+(``--set chunking.mode=open_loop --set seed=2``).
 """
 
 from __future__ import annotations
@@ -29,9 +34,10 @@ from tqdm import tqdm
 from vla_jax.config.overrides import apply_overrides, parse_assignments
 from vla_jax.control.chunking import ChunkingConfig
 from vla_jax.control.planner import PlannerConfig
+from vla_jax.eval.config import RolloutConfig
 from vla_jax.eval.rollout import planner_inputs
 from vla_jax.eval.video import tile_views, write_mp4
-from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+from vla_jax.serve.checkpoint_policy import CheckpointPolicy, run_config
 from vla_jax.serve.client import PolicyClient, RobotInterface
 from vla_jax.serve.policy import StagedPolicy
 from vla_jax.serve.server import PolicyServer, ServerLimits, ServerThread
@@ -39,6 +45,7 @@ from vla_jax.sim import tasks
 from vla_jax.sim.env import make_env
 from vla_jax.sim.render import SceneRenderer, render_states
 from vla_jax.sim.scene import CAMERAS
+from vla_jax.train.vla_task import closed_loop_config
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,6 +59,13 @@ class DemoConfig:
     video_fps: float = 10.0
     chunking: ChunkingConfig = ChunkingConfig()
     planner: PlannerConfig = PlannerConfig()
+
+    @classmethod
+    def from_rollout(cls, rollout: RolloutConfig) -> "DemoConfig":
+        """The demo of a run whose closed-loop evaluation is ``rollout``: its chunking, planner,
+        grasp distance and render size."""
+        return cls(camera_size=rollout.render_size, grasp_distance=rollout.grasp_distance, chunking=rollout.chunking,
+                   planner=rollout.planner)
 
 
 def run_demo(policy: StagedPolicy, config: DemoConfig, video_path: str) -> dict:
@@ -94,7 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", default="runs/demo/pick_then_pass.mp4", help="the video; the summary goes beside it as .json")
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
-    config = apply_overrides(DemoConfig(), parse_assignments(args.overrides))
+    rollout = closed_loop_config(run_config(args.checkpoint)).rollout
+    config = apply_overrides(DemoConfig.from_rollout(rollout), parse_assignments(args.overrides))
     summary = run_demo(CheckpointPolicy.load(args.checkpoint), config, args.out)
     with open(os.path.splitext(args.out)[0] + ".json", "w") as f:
         json.dump(summary, f, indent=2)
