@@ -27,8 +27,8 @@ What makes it fast (each measured in benchmarks/bench_infer.py but where said, f
   23.7 ms with XLA's in the ViTs at 2 images on an H100, same call; and the LLM runs the
   VLA-mask kernel (`pallas_attention`) where training used cuDNN's: the mask computed in the
   kernel instead of read as a [T, T] bias, and the prefix's upper triangle skipped: 40.7 us a
-  layer against cuDNN's 46-48 in the profiles (calls 24 and 18), 19.97 against 20.03 ms at 2
-  images on an H100, same call (within its noise; fifteenth session);
+  layer against cuDNN's 46-48 in the profiles (calls 24 and 18), 19.67 and 19.72 against
+  20.07 ms at 2 images on an H100, same call (call 25; call 24: 19.97 against 20.03);
 - every parameter is cast once to the activation dtype (bfloat16 at the `paper` size): no
   per-call casts of a 7B tree, half the bytes of float32 weights read per call;
 - images travel to the device as uint8 (a quarter of the bytes of float32, and one copy instead
