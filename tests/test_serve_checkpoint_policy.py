@@ -158,3 +158,5 @@ def test_load_names_what_is_missing(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="no step folder"):
         CheckpointPolicy.load(tmp_path / "empty")
+    with pytest.raises(FileNotFoundError, match="no step folder"):
+        run_config(tmp_path / "empty")

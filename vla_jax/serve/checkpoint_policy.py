@@ -48,13 +48,25 @@ def checkpoints_directory(checkpoint_dir: str | os.PathLike) -> str:
     return directory
 
 
-def run_config(checkpoint_dir: str | os.PathLike, step: int | None = None) -> RunConfig:
-    """The run config a checkpoint was trained with (its ``meta`` item; ``step`` None: the latest)."""
-    directory = checkpoints_directory(checkpoint_dir)
-    meta = Checkpointer(directory).restore_meta(step)
-    if "config" not in meta:
-        raise ValueError(f"checkpoint {directory}: meta lacks 'config' (the run config the trainer writes)")
+def _restore_meta(checkpoints: Checkpointer, step: int | None) -> dict:
+    """A trainer checkpoint's ``meta`` item (``step`` None: the latest), every key of `META_KEYS` present."""
+    if checkpoints.latest_step() is None:
+        raise FileNotFoundError(f"checkpoint {checkpoints.directory}: no step folder written by the trainer")
+    meta = checkpoints.restore_meta(step)
+    missing = [key for key in META_KEYS if key not in meta]
+    if missing:
+        raise ValueError(f"checkpoint {checkpoints.directory}: meta lacks {missing}; expected {list(META_KEYS)} "
+                         "(the trainer writes them)")
+    return meta
+
+
+def _run(meta: dict) -> RunConfig:
     return from_dict(RunConfig, meta["config"], "checkpoint meta 'config'")
+
+
+def run_config(checkpoint_dir: str | os.PathLike, step: int | None = None) -> RunConfig:
+    """The run config a checkpoint was trained with (``step`` None: the latest)."""
+    return _run(_restore_meta(Checkpointer(checkpoints_directory(checkpoint_dir)), step))
 
 
 def _fresh_state(run: RunConfig, model: vla.VLAConfig) -> TrainState:
@@ -119,13 +131,8 @@ class CheckpointPolicy:
         and decodes exactly as its training did (byte tokenizer, as the trainer's loader uses)."""
         directory = checkpoints_directory(checkpoint_dir)
         checkpoints = Checkpointer(directory)
-        if checkpoints.latest_step() is None:
-            raise FileNotFoundError(f"checkpoint {directory}: no step folder written by the trainer")
-        meta = checkpoints.restore_meta(step)
-        missing = [key for key in META_KEYS if key not in meta]
-        if missing:
-            raise ValueError(f"checkpoint {directory}: meta lacks {missing}; expected {list(META_KEYS)} (the trainer writes them)")
-        run = from_dict(RunConfig, meta["config"], "checkpoint meta 'config'")
+        meta = _restore_meta(checkpoints, step)
+        run = _run(meta)
         model = from_dict(vla.VLAConfig, meta["model"], "checkpoint meta 'model'")
         try:
             state, _ = checkpoints.restore(jax.eval_shape(lambda: _fresh_state(run, model)), step)
