@@ -129,6 +129,8 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     split = {"host_inputs": host_split(compiled, params, observation, args.iters),
              "device_inputs": host_split(compiled, params, on_device, args.iters)}
     out = np.asarray(compiled(params, observation))
+    chunks = agreement_chunks(compiled, params, observation, synthetic_observation(
+        config, num_images, args.prompt_length, seed=num_images + 200))
     products = flops.matmuls(inference.inference_config(config), batch_size=1, num_images=num_images,
                              prompt_length=args.prompt_length, lora=False, hand_head=False)
     count = sum(op.forward for op in products)
@@ -138,7 +140,8 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
     floor_s = count / (rate_tflops * 1e12)
     row = {"images": num_images, "batch": 1, "compile_s": compile_s, "predict": host, "device": device,
            "predict_new_prompt": new_prompt, "host_split": split,
-           "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "flops": count,
+           "output_shape": list(out.shape), "output_finite": bool(np.isfinite(out).all()), "chunks": chunks,
+           "flops": count,
            "flops_by_stage": dict(by_stage),
            "floor_s": floor_s, "ratio_to_floor": host["median_s"] / floor_s,
            "device_ratio_to_floor": device["median_s"] / floor_s,
@@ -155,6 +158,22 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
             jax.block_until_ready(compiled(params, on_device))
         jax.profiler.stop_trace()
     return row
+
+
+def agreement_chunks(compiled: inference.Predict, params: dict, first: dict, second: dict) -> np.ndarray:
+    """Chunks of two observations, alternated four times and dispatched back to back with every
+    output held until all are done: a variant whose runtime reuses or remaps buffers (the command
+    buffer update modes) must still give the base program's chunks."""
+    outs = [compiled(params, observation) for observation in (first, second) * 4]
+    return np.stack([np.asarray(out) for out in outs])
+
+
+def agreement(chunks: np.ndarray, base: np.ndarray) -> dict:
+    """How far a variant's `agreement_chunks` are from the base program's, absolute and relative to
+    the base's largest magnitude (different kernels round bf16 differently; a broken buffer does not
+    stay near)."""
+    diff = float(np.max(np.abs(chunks - base)))
+    return {"max_abs_diff_from_base": diff, "max_rel_diff_from_base": diff / max(float(np.max(np.abs(base))), 1e-12)}
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
@@ -214,6 +233,7 @@ def main(argv=None) -> dict:
                           "params": inference.serving_param_count(params),
                           "argument_buffers": {stage: len(jax.tree.leaves(tree)) for stage, tree in params.items()}})
     record["results"] = []
+    base_chunks = {}
     for n in args.images:
         try:
             record["results"].append(bench(config, params, predict, n, args, rate))
@@ -225,11 +245,17 @@ def main(argv=None) -> dict:
             config = model_config(args.size, scan_layers=args.scan_layers, lora_rank=args.lora_rank, attention="xla")
             predict = inference.Predict(config, synthetic_codec(config.action_dim))
             record["results"].append(bench(config, params, predict, n, args, rate))
+        base_chunks[n] = record["results"][-1].pop("chunks")
     for name, options in map(parse_variant, args.variant):
         for n in args.images if args.variant_images is None else args.variant_images:
             try:
                 row = bench(config, params, inference.Predict(config, synthetic_codec(config.action_dim), options),
                             n, args, rate, variant=name)
+                chunks = row.pop("chunks")
+                if n in base_chunks:
+                    row.update(agreement(chunks, base_chunks[n]))
+                    print(f"infer variant {name} images={n}  max difference from the base program's chunks "
+                          f"{row['max_abs_diff_from_base']:.3g} ({row['max_rel_diff_from_base']:.2%} of their largest)")
             except Exception as error:  # an option this XLA does not know, or a compile failure
                 row = {"images": n, "error": str(error)[:500]}
                 print(f"infer variant {name} failed: {str(error).splitlines()[0][:200]}")

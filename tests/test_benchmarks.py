@@ -42,6 +42,8 @@ def test_bench_infer_tiny(tmp_path):
     assert two["images"] == 2 and row["images"] == variant["images"] == 1
     assert variant["variant"] == "exact" and variant["compiler_options"] == {"xla_cpu_enable_fast_math": False}
     assert variant["output_shape"] == row["output_shape"] and variant["flops"] == row["flops"]
+    # The variant's chunks of two alternated observations against the base program's: the same model.
+    assert "chunks" not in row and 0 <= variant["max_rel_diff_from_base"] < 1e-2
     assert row["output_shape"] == [1, 4, 23] and row["output_finite"]
     assert row["flops"] == flops.count_flops(inference.inference_config(get_config("tiny")), batch_size=1, num_images=1, prompt_length=32,
                                              lora=False, hand_head=False).forward
@@ -55,6 +57,12 @@ def test_bench_infer_tiny(tmp_path):
         assert parts["condition_dispatch_s"] == 0.0
         assert parts["encode_dispatch_s"] > 0 and parts["decode_dispatch_s"] > 0 and parts["wait_s"] >= 0
         assert parts["call_returns_s"] >= max(parts["encode_dispatch_s"], parts["decode_dispatch_s"])
+
+
+def test_agreement_measures_the_largest_difference_against_the_base_magnitude():
+    base = np.array([[1.0, -4.0], [2.0, 0.5]])
+    assert bench_infer.agreement(base + np.array([[0.0, 0.0], [-1.0, 0.0]]), base) == {
+        "max_abs_diff_from_base": 1.0, "max_rel_diff_from_base": 0.25}
 
 
 def test_parse_variant_types_values_and_rejects_malformed_specs():
