@@ -128,9 +128,9 @@ def bench(config: vla.VLAConfig, params: dict, predict, num_images: int, args, r
                         warmup=args.warmup, iters=args.iters, desc=f"device {num_images} img")
     split = {"host_inputs": host_split(compiled, params, observation, args.iters),
              "device_inputs": host_split(compiled, params, on_device, args.iters)}
-    out = np.asarray(compiled(params, observation))
     chunks = agreement_chunks(compiled, params, observation, synthetic_observation(
         config, num_images, args.prompt_length, seed=num_images + 200))
+    out = chunks[0]  # this observation's chunk
     products = flops.matmuls(inference.inference_config(config), batch_size=1, num_images=num_images,
                              prompt_length=args.prompt_length, lora=False, hand_head=False)
     count = sum(op.forward for op in products)
