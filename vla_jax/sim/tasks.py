@@ -13,10 +13,9 @@ import difflib
 
 import jax.numpy as jnp
 
+from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT  # one wording for data and planner
 from vla_jax.sim.scene import CUBE_HALF
 
-PICK_PROMPT = "pick up the cube the person is pointing at"
-PASS_PROMPT = "pass the cube to the person"
 # failure codes (State.failure); "none" while running or after success
 FAILURES = ("none", "wrong_cube", "dropped", "never_grasped", "timed_out")
 NONE, WRONG_CUBE, DROPPED, NEVER_GRASPED, TIMED_OUT = range(len(FAILURES))
