@@ -1,43 +1,49 @@
 #!/bin/bash
-# Device call 27 (eighteenth session): call 26 found that jaxlib 0.11.2 refuses the value names
-# `NEVER_UPDATE` / `CAPTURE_CMD_NEVER_UPDATE` of `xla_gpu_command_buffer_update_mode` (0.10.2's
-# names). This call reads the option's enum from the device jaxlib's own embedded proto descriptor
-# (the serialized `CommandBufferUpdateMode` enum: its value names and numbers), times every
-# non-default value as a `bench_infer --variant` of the working tree's serving programs at
-# 2 images, by name and by number, in the process that times the base (chunks checked against the
-# base program's), then the PyTorch peer at 2 images with 50 calls (call 26's 30 spread over
-# 41-73 ms on an H200).
+# Device call 27 (prepared in the eighteenth session, widened in the nineteenth): call 26 found that
+# jaxlib 0.11.2 refuses the value names `NEVER_UPDATE` / `CAPTURE_CMD_NEVER_UPDATE` of
+# `xla_gpu_command_buffer_update_mode` (0.10.2's names; upstream XLA now documents `SKIP_TEMP` and
+# `SKIP_PROFILED`). This call reads two command-buffer enums from the device jaxlib's own embedded
+# proto descriptor (each serialized EnumDescriptorProto: its value names and numbers): the update
+# mode (fixed virtual addresses, so the CUDA graph is not updated each call) and the scheduling mode
+# (`CONCURRENT` / `CONCURRENT_REGIONS`: independent kernels of a graph may overlap). It times every
+# non-default value of both as a `bench_infer --variant` of the working tree's serving programs at
+# 2 images, in the process that times the base (chunks checked against the base program's), and
+# the last update mode with `CONCURRENT_REGIONS` together; then the PyTorch peer at 2 images with
+# 50 calls (call 26's 30 spread over 41-73 ms on an H200).
 # Prepare: rm -rf .perf && mkdir -p .perf && cp -r vla_jax benchmarks configs experiments .perf/ \
 #   && rm -rf .perf/benchmarks/results
 # run(command="cd .perf && bash benchmarks/device/call27.sh", carry=[".perf"]).
 source benchmarks/device/steps.sh
-python3 - > $R/update_modes.txt <<'PY'
+python3 - > $R/command_buffer_enums.txt <<'PY'
 import pathlib, sys, jaxlib
-name = b"CommandBufferUpdateMode"
 root = pathlib.Path(jaxlib.__file__).parent.parent
-for so in sorted(f for pattern in ("jaxlib/**/*.so", "jax_cuda*/**/*.so") for f in root.glob(pattern)):
-    data = so.read_bytes()
-    at = data.find(b"\n" + bytes([len(name)]) + name + b"\x12")  # EnumDescriptorProto: name, values
-    if at < 0:
-        continue
-    pos, values = at + 2 + len(name), []
-    while data[pos] == 0x12:  # EnumValueDescriptorProto: name (field 1), number (field 2)
-        size = data[pos + 1]; entry = data[pos + 2:pos + 2 + size]; pos += 2 + size
-        values.append((entry[2:2 + entry[1]].decode(), entry[3 + entry[1]]))
-    print(so, file=sys.stderr)
-    for value, number in values:
-        print(value, number)
-    break
+libraries = sorted(f for pattern in ("jaxlib/**/*.so", "jax_cuda*/**/*.so") for f in root.glob(pattern))
+for option, enum in (("xla_gpu_command_buffer_update_mode", b"CommandBufferUpdateMode"),
+                     ("xla_gpu_command_buffer_scheduling_mode", b"CommandBufferSchedulingMode")):
+    for library in libraries:
+        data = library.read_bytes()
+        at = data.find(b"\n" + bytes([len(enum)]) + enum + b"\x12")  # EnumDescriptorProto: name, values
+        if at < 0:
+            continue
+        pos = at + 2 + len(enum)
+        while data[pos] == 0x12:  # EnumValueDescriptorProto: name (field 1), number (field 2)
+            size = data[pos + 1]; entry = data[pos + 2:pos + 2 + size]; pos += 2 + size
+            print(option, entry[2:2 + entry[1]].decode(), entry[3 + entry[1]])
+        print(library, enum.decode(), file=sys.stderr)
+        break
 PY
-cat $R/update_modes.txt
-variants=""
-while read value number; do
-  [ "$number" = 0 ] && continue
-  # by name, and by number (in case this jaxlib's option parser takes an enum's number)
-  variants="$variants --variant m$number=xla_gpu_command_buffer_update_mode:$value"
-  variants="$variants --variant n$number=xla_gpu_command_buffer_update_mode:$number"
-done < $R/update_modes.txt
+cat $R/command_buffer_enums.txt
+variants="" update_last=""
+while read option value number; do
+  case "$option:$value" in
+    xla_gpu_command_buffer_update_mode:*) [ "$number" = 0 ] && continue; update_last=$value
+      variants="$variants --variant update_$value=$option:$value" ;;
+    *:CONCURRENT|*:CONCURRENT_REGIONS) variants="$variants --variant schedule_$value=$option:$value" ;;
+  esac
+done < $R/command_buffer_enums.txt
+[ -n "$update_last" ] && grep -q " CONCURRENT_REGIONS " $R/command_buffer_enums.txt && variants="$variants \
+  --variant both=xla_gpu_command_buffer_update_mode:$update_last,xla_gpu_command_buffer_scheduling_mode:CONCURRENT_REGIONS"
 echo "variants:$variants"
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
-step update_modes 260 $infer --images 2 $variants --out $R/update_modes.json
+step command_buffers 330 $infer --images 2 $variants --out $R/command_buffers.json
 step peer 60 python3 -m benchmarks.bench_peer_torch --size paper --images 2 --train-images --iters 50 --out $R/peer.json
