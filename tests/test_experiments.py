@@ -8,6 +8,7 @@ appears in several) are compiled once through JAX's persistent compilation cache
 import csv
 import json
 import os
+import pathlib
 import re
 
 import jax
@@ -55,6 +56,13 @@ def test_every_experiment_resolves_at_every_size():
         for size in SIZES:
             runs = plan(EXPERIMENTS.get(name), ARMS, SIZES, Launch(size=size))
             assert [label for label, _ in runs] == list(EXPERIMENTS.get(name).arms)
+
+
+def test_the_readme_lists_every_experiment():
+    readme = (pathlib.Path(__file__).parent.parent / "README.md").read_text()
+    listed = set(re.findall(r"^\| ((?:`\w+`(?:, )?)+) \|", readme, flags=re.MULTILINE))
+    names = {name for row in listed for name in re.findall(r"`(\w+)`", row)}
+    assert set(EXPERIMENTS) - names == set(), "README.md's experiment table misses these"
 
 
 def test_arms_change_what_they_say():
