@@ -8,7 +8,8 @@
 # (`CONCURRENT` / `CONCURRENT_REGIONS`: independent kernels of a graph may overlap). It times every
 # non-default value of both as a `bench_infer --variant` of the working tree's serving programs at
 # 2 images, in the process that times the base (chunks checked against the base program's), and
-# the last update mode with `CONCURRENT_REGIONS` together, and, for scale, the program without
+# the last update mode with `CONCURRENT_REGIONS` together, `xla_gpu_enable_command_buffer_va_remapping`
+# (a switch of 0.10.2's options), and, for scale, the program without
 # command buffers (`xla_gpu_enable_command_buffer` empty: every kernel launched from the host);
 # then the PyTorch peer at 2 images with 50 calls (call 26's 30 spread over 41-73 ms on an H200).
 # Prepare: rm -rf .perf && mkdir -p .perf && cp -r vla_jax benchmarks configs experiments .perf/ \
@@ -44,8 +45,9 @@ while read option value number; do
 done < $R/command_buffer_enums.txt
 [ -n "$update_last" ] && grep -q " CONCURRENT_REGIONS " $R/command_buffer_enums.txt && variants="$variants \
   --variant both=xla_gpu_command_buffer_update_mode:$update_last,xla_gpu_command_buffer_scheduling_mode:CONCURRENT_REGIONS"
+variants="$variants --variant va_remapping=xla_gpu_enable_command_buffer_va_remapping:true"
 variants="$variants --variant no_command_buffers=xla_gpu_enable_command_buffer:"
 echo "variants:$variants"
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
-step command_buffers 400 $infer --images 2 $variants --out $R/command_buffers.json
+step command_buffers 420 $infer --images 2 $variants --out $R/command_buffers.json
 step peer 60 python3 -m benchmarks.bench_peer_torch --size paper --images 2 --train-images --iters 50 --out $R/peer.json
