@@ -2,13 +2,13 @@
 
 tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
 `experiments/run.py --exp ablation_film` (data generation, two arms, evaluation: 14 min 20 s to
-20 min 26 s on two cores of the same machine type, docs/STATUS.md) to beat the trivial baselines
+20 min 26 s on two cores of the same machine type, docs/HISTORY.md) to beat the trivial baselines
 on every error: 1600 steps of batch 16 (~6 epochs of the 80-episode dataset) take the position,
 hand-joint and compact-space errors to 28-49 % of the better baseline's and the end-effector
 rotation to 77-83 %. The rotation is the slow one: the wrist's yaw turn to the cube is not resolved by 32-px images, but its rest follows from the
 proprio history's motion, which the model reads once the increments are standardised
 (`vla_jax.models.proprio`); at 800 steps it stayed at 93 %, at 99 % with raw increments
-(docs/STATUS.md). 80 rather than 40 episodes took the rotation from 112 % to 98 % (raw
+(docs/HISTORY.md). 80 rather than 40 episodes took the rotation from 112 % to 98 % (raw
 increments) and every other error down by 1-2 points, for ~2 more minutes of simulation.
 paper: the paper's hyperparameters at the 7B size, for a multi-GPU machine.
 """

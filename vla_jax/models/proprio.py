@@ -15,7 +15,7 @@ increments are ~100 times smaller than the frames (the wrist's yaw moves a few h
 radian per 0.1 s), so as raw inputs the motion they carry took thousands of Adam steps to be
 picked up; standardised (and trained 1600 steps instead of 800), the default `ablation_film`
 run's end-effector rotation error went from 99 % to 83 % (`full`) and 77 % (`+film`) of the
-zero-delta baseline (docs/STATUS.md).
+zero-delta baseline (docs/HISTORY.md).
 
 History slots the loader padded (before the episode start) repeat the first frame, so their
 increments are zero: "not moving", which is what the robot was doing.
