@@ -35,19 +35,21 @@ for option, enum in (("xla_gpu_command_buffer_update_mode", b"CommandBufferUpdat
         break
 PY
 cat $R/command_buffer_enums.txt
+# In the order of what they could give back, so a call cut short has measured the likeliest first.
 variants="" update_last=""
 while read option value number; do
-  case "$option:$value" in
-    xla_gpu_command_buffer_update_mode:*) [ "$number" = 0 ] && continue; update_last=$value
-      variants="$variants --variant update_$value=$option:$value" ;;
-    *:CONCURRENT|*:CONCURRENT_REGIONS) variants="$variants --variant schedule_$value=$option:$value" ;;
-  esac
+  [ "$option" = xla_gpu_command_buffer_update_mode ] && [ "$number" != 0 ] && update_last=$value \
+    && variants="$variants --variant update_$value=$option:$value"
 done < $R/command_buffer_enums.txt
+variants="$variants --variant no_command_buffers=xla_gpu_enable_command_buffer:"
+for value in CONCURRENT_REGIONS CONCURRENT; do
+  grep -q "^xla_gpu_command_buffer_scheduling_mode $value " $R/command_buffer_enums.txt \
+    && variants="$variants --variant schedule_$value=xla_gpu_command_buffer_scheduling_mode:$value"
+done
+variants="$variants --variant va_remapping=xla_gpu_enable_command_buffer_va_remapping:true"
 [ -n "$update_last" ] && grep -q " CONCURRENT_REGIONS " $R/command_buffer_enums.txt && variants="$variants \
   --variant both=xla_gpu_command_buffer_update_mode:$update_last,xla_gpu_command_buffer_scheduling_mode:CONCURRENT_REGIONS"
-variants="$variants --variant va_remapping=xla_gpu_enable_command_buffer_va_remapping:true"
-variants="$variants --variant no_command_buffers=xla_gpu_enable_command_buffer:"
 echo "variants:$variants"
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
-step command_buffers 420 $infer --images 2 $variants --out $R/command_buffers.json
+step command_buffers 400 $infer --images 2 $variants --out $R/command_buffers.json
 step peer 60 python3 -m benchmarks.bench_peer_torch --size paper --images 2 --train-images --iters 50 --out $R/peer.json
