@@ -3,6 +3,8 @@
 # serves today (calls 19-21 measured the thirteenth session's): LoRA r=32 at batch 6 with
 # 2 images, the `paper` size's remat policy, ours and the PyTorch peer in the same call (as
 # call 19), then 4 images at batch 6 (as call 21).
+# Not run in the nineteenth session: the machine it started was taken back before the call returned,
+# and no other could be started in the device time left.
 # Prepare: rm -rf .perf && mkdir -p .perf && cp -r vla_jax benchmarks configs experiments .perf/ \
 #   && rm -rf .perf/benchmarks/results
 # run(command="cd .perf && bash benchmarks/device/call28.sh", carry=[".perf"]).
