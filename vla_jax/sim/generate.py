@@ -192,7 +192,7 @@ def main(argv=None) -> int:
     from vla_jax.sim import collaborator as collaborator_module
     from vla_jax.sim import tasks
 
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m vla_jax.sim.generate", description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", required=True, choices=sorted(tasks.TASKS))
     parser.add_argument("--episodes", type=int, default=None)
     parser.add_argument("--collaborator", default="A", choices=sorted(collaborator_module.IDENTITIES))

@@ -146,7 +146,7 @@ def merge_into(params: dict, loaded: dict) -> tuple[dict, dict[str, list[str]]]:
 
 
 def main(argv: list[str] | None = None) -> Report:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m vla_jax.weights.convert", description=__doc__.split("\n\n")[0])
     parser.add_argument("--from", dest="kind", required=True, choices=KINDS)
     parser.add_argument("src", help="checkpoint directory or file")
     parser.add_argument("--out", required=True, help="output directory")
