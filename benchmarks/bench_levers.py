@@ -7,7 +7,12 @@
   action block bidirectional), plain causal, no mask, the same mask computed as two calls (the
   prefix causal over itself; the action queries over every key) whose outputs are joined, and the
   same mask in `vla_jax.models.pallas_attention`'s kernel at each `--tilings` tiling (on the CPU
-  through Pallas' interpreter).
+  through Pallas' interpreter). On a Hopper GPU also, for scale, JAX's own Mosaic-GPU flash kernel
+  (`jax.experimental.pallas.ops.gpu.attention_mgpu`: TMA loads, warpgroup products, warp
+  specialisation) plain causal at each `--mosaic-block-kv`, against cuDNN's causal at the same
+  length: that kernel takes no VLA mask and lengths of whole 128-row tiles only, so both run at
+  `tokens` rounded up to 128 (768 for 706), and its time says what a VLA-mask kernel built the
+  same way could reach.
 - `arguments`: host dispatch of one compiled call against the number of argument buffers it takes
   (a program that adds 1 to its first argument), so a per-buffer cost can be read off.
 - `stacked`: `depth` chained [T, D] x [D, D] products with each kernel its own argument, against
@@ -106,8 +111,54 @@ def bench_attention(args, on_cpu: bool) -> dict:
         error = None if name in ("causal", "none") else float(np.max(np.abs(out - reference)))
         rows[name] = {"per_call_us": 1e6 * timing["median_s"] / args.depth, "max_abs_diff_to_vla_mask": error}
         print(f"attention {name:9s} {rows[name]['per_call_us']:8.1f} us/call  diff {error}")
-    return {"tokens": t, "action_tokens": actions, "heads": heads, "head_dim": e, "depth": args.depth,
-            "implementation": implementation, "variants": rows}
+    record = {"tokens": t, "action_tokens": actions, "heads": heads, "head_dim": e, "depth": args.depth,
+              "implementation": implementation, "variants": rows}
+    if not on_cpu and jax.devices()[0].device_kind.startswith("NVIDIA H"):
+        record["mosaic_causal"] = bench_mosaic_causal(args, heads, e)
+    return record
+
+
+def bench_mosaic_causal(args, heads: int, e: int) -> dict:
+    """JAX's Mosaic-GPU flash kernel, plain causal, against cuDNN's causal at the same length
+    (`tokens` rounded up to whole 128-row tiles), `depth` calls chained, per call."""
+    t = -(-args.tokens // 128) * 128
+    try:
+        from jax.experimental.pallas.ops.gpu import attention_mgpu  # Hopper only: needs the CUDA runtime
+    except ImportError as error:
+        print(f"attention mosaic kernel unavailable: {error}")
+        return {"tokens": t, "error": f"{type(error).__name__}: {error}"}
+    keys = jax.random.split(jax.random.key(1), 3)
+    q, k, v = (jax.random.normal(key, (1, t, heads, e), jnp.bfloat16) for key in keys)
+
+    def mosaic(block_kv):  # the config is built while tracing, so a changed API is a recorded result
+        return lambda q, k, v: attention_mgpu.attention(q, k, v, attention_mgpu.TuningConfig(
+            block_q=64, block_kv=block_kv, max_concurrent_steps=2, causal=True))
+
+    variants = {"cudnn_causal": lambda q, k, v: jax.nn.dot_product_attention(q, k, v, is_causal=True,
+                                                                             implementation="cudnn"),
+                **{f"mosaic_kv{block_kv}": mosaic(block_kv) for block_kv in args.mosaic_block_kv}}
+    rows, reference = {}, None
+    for name, fn in variants.items():
+        def chained(q, k, v, fn=fn):
+            for _ in range(args.depth):
+                q = fn(q, k, v)
+            return q
+        try:
+            compiled = jax.jit(chained).lower(q, k, v).compile()
+        except Exception as error:  # shared memory, the CUDA version's limits: a result, like a tiling's
+            if name == "cudnn_causal":
+                raise
+            rows[name] = {"error": f"{type(error).__name__}: {str(error)[:400]}"}
+            print(f"attention {name:9s} ({t} tokens) failed to compile: {rows[name]['error']}")
+            continue
+        timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
+        out = np.asarray(compiled(q, k, v), np.float32)
+        reference = out if reference is None else reference
+        rows[name] = {"per_call_us": 1e6 * timing["median_s"] / args.depth,
+                      "max_abs_diff_to_cudnn_causal": float(np.max(np.abs(out - reference)))}
+        print(f"attention {name:9s} ({t} tokens) {rows[name]['per_call_us']:8.1f} us/call  "
+              f"diff {rows[name]['max_abs_diff_to_cudnn_causal']}")
+    return {"tokens": t, "variants": rows}
 
 
 def bench_arguments(args) -> dict:
@@ -205,6 +256,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--tilings", type=parse_tiling, nargs="*",
                         default=[parse_tiling(x) for x in ("64x64w4s2", "128x64w8s2", "128x128w8s2", "64x128w4s3")],
                         help="attention: the Pallas kernel's tilings on the GPU (block_q x block_k, warps, stages)")
+    parser.add_argument("--mosaic-block-kv", type=int, nargs="*", default=[64, 128],
+                        help="attention on a Hopper GPU: the Mosaic-GPU kernel's key/value tile sizes")
     parser.add_argument("--iters", type=int, default=50)
     parser.add_argument("--argument-counts", type=int, nargs="*", default=[1, 64, 256, 512, 1024])
     parser.add_argument("--images", type=int, default=2, help="paired_vits: images per call")
