@@ -82,6 +82,25 @@ def parse_tiling(text: str) -> pallas_attention.Tiling:
         raise argparse.ArgumentTypeError(f"--tilings: {text!r} is not of the form 64x64w4s2 ({error})") from None
 
 
+def time_chained(name: str, fn, q, k, v, args, may_fail: bool) -> tuple[dict, np.ndarray | None]:
+    """`args.depth` calls of fn(q, k, v) chained in one program: ({"per_call_us"}, the output); where
+    may_fail, a kernel the GPU's compiler rejects (shared memory, registers, the CUDA version's
+    limits) is a result, ({"error"}, None)."""
+    def chained(q, k, v):
+        for _ in range(args.depth):
+            q = fn(q, k, v)
+        return q
+    try:
+        compiled = jax.jit(chained).lower(q, k, v).compile()
+    except Exception as error:
+        if not may_fail:
+            raise
+        print(f"attention {name:9s} failed to compile: {type(error).__name__}: {str(error)[:400]}")
+        return {"error": f"{type(error).__name__}: {str(error)[:400]}"}, None
+    timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
+    return {"per_call_us": 1e6 * timing["median_s"] / args.depth}, np.asarray(compiled(q, k, v), np.float32)
+
+
 def bench_attention(args, on_cpu: bool) -> dict:
     t, actions, heads, e = (64, 16, 4, 32) if on_cpu else (args.tokens, args.action_tokens, 32, 128)
     implementation = None if on_cpu else "cudnn"
@@ -92,24 +111,13 @@ def bench_attention(args, on_cpu: bool) -> dict:
     reference = None
     rows = {}
     for name, fn in variants.items():
-        def chained(q, k, v, fn=fn):
-            for _ in range(args.depth):
-                q = fn(q, k, v)
-            return q
-        try:
-            compiled = jax.jit(chained).lower(q, k, v).compile()
-        except Exception as error:  # a tiling the GPU's Triton rejects (shared memory, registers) is a result
-            if not name.startswith("pallas_"):
-                raise
-            rows[name] = {"error": f"{type(error).__name__}: {str(error)[:400]}"}
-            print(f"attention {name:9s} failed to compile: {rows[name]['error']}")
+        rows[name], out = time_chained(name, fn, q, k, v, args, may_fail=name.startswith("pallas_"))
+        if out is None:
             continue
-        timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
-        out = np.asarray(compiled(q, k, v), np.float32)
         if name == "vla_mask":
             reference = out
-        error = None if name in ("causal", "none") else float(np.max(np.abs(out - reference)))
-        rows[name] = {"per_call_us": 1e6 * timing["median_s"] / args.depth, "max_abs_diff_to_vla_mask": error}
+        rows[name]["max_abs_diff_to_vla_mask"] = error = (
+            None if name in ("causal", "none") else float(np.max(np.abs(out - reference))))
         print(f"attention {name:9s} {rows[name]['per_call_us']:8.1f} us/call  diff {error}")
     record = {"tokens": t, "action_tokens": actions, "heads": heads, "head_dim": e, "depth": args.depth,
               "implementation": implementation, "variants": rows}
@@ -139,25 +147,12 @@ def bench_mosaic_causal(args, heads: int, e: int) -> dict:
                 **{f"mosaic_kv{block_kv}": mosaic(block_kv) for block_kv in args.mosaic_block_kv}}
     rows, reference = {}, None
     for name, fn in variants.items():
-        def chained(q, k, v, fn=fn):
-            for _ in range(args.depth):
-                q = fn(q, k, v)
-            return q
-        try:
-            compiled = jax.jit(chained).lower(q, k, v).compile()
-        except Exception as error:  # shared memory, the CUDA version's limits: a result, like a tiling's
-            if name == "cudnn_causal":
-                raise
-            rows[name] = {"error": f"{type(error).__name__}: {str(error)[:400]}"}
-            print(f"attention {name:9s} ({t} tokens) failed to compile: {rows[name]['error']}")
+        rows[name], out = time_chained(name, fn, q, k, v, args, may_fail=name != "cudnn_causal")
+        if out is None:
             continue
-        timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
-        out = np.asarray(compiled(q, k, v), np.float32)
         reference = out if reference is None else reference
-        rows[name] = {"per_call_us": 1e6 * timing["median_s"] / args.depth,
-                      "max_abs_diff_to_cudnn_causal": float(np.max(np.abs(out - reference)))}
-        print(f"attention {name:9s} ({t} tokens) {rows[name]['per_call_us']:8.1f} us/call  "
-              f"diff {rows[name]['max_abs_diff_to_cudnn_causal']}")
+        rows[name]["max_abs_diff_to_cudnn_causal"] = error = float(np.max(np.abs(out - reference)))
+        print(f"attention {name:9s} ({t} tokens) {rows[name]['per_call_us']:8.1f} us/call  diff {error}")
     return {"tokens": t, "variants": rows}
 
 
