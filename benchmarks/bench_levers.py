@@ -95,8 +95,9 @@ def time_chained(name: str, fn, q, k, v, args, may_fail: bool) -> tuple[dict, np
     except Exception as error:
         if not may_fail:
             raise
-        print(f"attention {name:9s} failed to compile: {type(error).__name__}: {str(error)[:400]}")
-        return {"error": f"{type(error).__name__}: {str(error)[:400]}"}, None
+        row = {"error": f"{type(error).__name__}: {str(error)[:400]}"}
+        print(f"attention {name:9s} failed to compile: {row['error']}")
+        return row, None
     timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
     return {"per_call_us": 1e6 * timing["median_s"] / args.depth}, np.asarray(compiled(q, k, v), np.float32)
 
