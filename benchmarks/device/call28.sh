@@ -10,7 +10,11 @@
 # program's): split-K forced to 1 (call 24: each paired-ViT block's MLP-down product is a split-K
 # Triton GEMM at ~375 TFLOP/s, 28 us of ~136), the second GEMM fusion pass, priority fusion of
 # hero-less fusions into Triton ones, the autotuner run after fusion. Then the A/B: the tree before
-# the kernel change (.perf_alt, e0414cb) and the working tree again.
+# the kernel change (.perf_alt, e0414cb). Then the training figures of issue 9 on this tree (calls
+# 19-21 measured the thirteenth session's): LoRA r=32 at batch 6 with 2 images, the `paper`
+# size's remat policy, ours and the PyTorch peer (as call 19); the working tree's 2-image serving
+# once more; 4 images at batch 6 (as call 21). In that order, so a call cut short by its time
+# limit has measured the most needed first (each step's results are packed as it ends).
 # Prepare: rm -rf .perf .perf_alt && mkdir -p .perf .perf_alt \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive e0414cb vla_jax benchmarks configs experiments | tar -x -C .perf_alt \
@@ -26,4 +30,9 @@ profiled_infer 240 $infer --images 2 \
   --variant autotune_post_fusion=xla_gpu_experimental_autotune_post_fusion:true
 in_tree() { step $1 120 bash -c "cd ../$2 && PYTHONPATH=\$PWD $infer --images 2 --out $R/$1.json"; }
 in_tree alt .perf_alt
+train="env XLA_PYTHON_CLIENT_MEM_FRACTION=$MEM_FRACTION python3 -m benchmarks.bench_train --size paper \
+  --scan-layers --attention cudnn --vit-attention xla --remat-policy nothing_saveable"
+step train 200 $train --images 2 --iters 5 --warmup 2 --out $R/train.json
+step peer_train 120 python3 -m benchmarks.bench_peer_torch --size paper --images --train-images 2 --out $R/peer_train.json
 in_tree own_again .perf
+step train4 200 $train --images 4 --iters 3 --warmup 1 --out $R/train4.json
