@@ -2,10 +2,8 @@
 
     python benchmarks/bench_levers.py --out levers.json
 
-- `attention`: the LLM's attention step at the VLA's 2-image shape (batch 1, 706 tokens, 32 heads
-  of 128, bf16), from the fused q/k/v projection's output to the attended values, the rotary
-  embedding included, `depth` calls chained in one program (each call's output written into the
-  next call's query heads), per call: the VLA's boolean mask (prefix causal,
+- `attention`: the LLM's attention at the VLA's 2-image shape (batch 1, 706 tokens, 32 heads of
+  128, bf16), `depth` calls chained in one program, per call: the VLA's boolean mask (prefix causal,
   action block bidirectional), plain causal, no mask, the same mask computed as two calls (the
   prefix causal over itself; the action queries over every key) whose outputs are joined, and the
   same mask in `vla_jax.models.pallas_attention`'s kernel at each `--tilings` tiling (on the CPU
@@ -31,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import time
 
 import jax
@@ -43,41 +40,29 @@ from vla_jax.models import inference, pallas_attention
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.masking import AttentionMask
 from vla_jax.models.paired_vits import TOWERS, Pairing, pair_vit_params, paired_features
-from vla_jax.models.rotary import apply_rotary, rotary_tables
 from vla_jax.models.sizes import get_config
 from vla_jax.models.vit import ViT
 
 
-def attention_variants(t: int, actions: int, heads: int, implementation: str | None,
+def attention_variants(t: int, actions: int, heads: int, head_dim: int, implementation: str | None,
                        tilings: list[pallas_attention.Tiling], interpret: bool):
-    """name -> f(qkv, rotary) -> [1, t, heads, E]: the attention step as the LLM layer runs it, from
-    the fused projection's [1, t, 3 x heads, E] output (q/k/v split and rotated by XLA, then
-    jax.nn.dot_product_attention; the kernel does both itself). Every variant but 'causal' / 'none'
-    is the VLA mask."""
+    """name -> f(q, k, v) -> [1, t, heads, head_dim]; every variant but 'causal'/'none' is the VLA mask."""
     prefix = t - actions
     vla_mask = AttentionMask(jnp.ones((1, t), bool), actions)
     mask = vla_mask.dense()
 
-    run = functools.partial(jax.nn.dot_product_attention, implementation=implementation)
-
-    def from_projection(attend):  # attend(q, k, v) after XLA's split and rotary
-        def fn(qkv, rotary):
-            q, k, v = jnp.split(qkv, 3, axis=2)
-            return attend(apply_rotary(q, *rotary), apply_rotary(k, *rotary), v)
-        return fn
-
-    def split(q, k, v):  # the prefix causal over itself, the action queries over every key
-        return jnp.concatenate([run(q[:, :prefix], k[:, :prefix], v[:, :prefix], is_causal=True),
-                                run(q[:, prefix:], k, v)], axis=1)
+    def attend(q, k, v, **kw):
+        return jax.nn.dot_product_attention(q, k, v, implementation=implementation, **kw)
 
     def kernel(tiling):
-        return lambda qkv, rotary: pallas_attention.vla_attention(qkv, rotary, vla_mask, heads, None, tiling, interpret)
+        return lambda q, k, v: pallas_attention.vla_attention(q, k, v, vla_mask, tiling, interpret)
 
     return {
-        "vla_mask": from_projection(lambda q, k, v: run(q, k, v, mask=mask)),
-        "causal": from_projection(lambda q, k, v: run(q, k, v, is_causal=True)),
-        "none": from_projection(run),
-        "split": from_projection(split),
+        "vla_mask": lambda q, k, v: attend(q, k, v, mask=mask),
+        "causal": lambda q, k, v: attend(q, k, v, is_causal=True),
+        "none": lambda q, k, v: attend(q, k, v),
+        "split": lambda q, k, v: jnp.concatenate(
+            [attend(q[:, :prefix], k[:, :prefix], v[:, :prefix], is_causal=True), attend(q[:, prefix:], k, v)], axis=1),
         **{f"pallas_{tiling_name(tiling)}": kernel(tiling) for tiling in tilings},
     }
 
@@ -97,39 +82,37 @@ def parse_tiling(text: str) -> pallas_attention.Tiling:
         raise argparse.ArgumentTypeError(f"--tilings: {text!r} is not of the form 64x64w4s2 ({error})") from None
 
 
-def time_chained(name: str, fn, inputs: tuple, feed, args, may_fail: bool) -> tuple[dict, np.ndarray | None]:
-    """`args.depth` calls of fn(*inputs) chained in one program (`feed(inputs, output)` gives the
-    next call's inputs): ({"per_call_us"}, the last output); where may_fail, a kernel the GPU's
-    compiler rejects (shared memory, registers, the CUDA version's limits) is a result, ({"error"}, None)."""
-    def chained(*x):
+def time_chained(name: str, fn, q, k, v, args, may_fail: bool) -> tuple[dict, np.ndarray | None]:
+    """`args.depth` calls of fn(q, k, v) chained in one program: ({"per_call_us"}, the output); where
+    may_fail, a kernel the GPU's compiler rejects (shared memory, registers, the CUDA version's
+    limits) is a result, ({"error"}, None)."""
+    def chained(q, k, v):
         for _ in range(args.depth):
-            out = fn(*x)
-            x = feed(x, out)
-        return out
+            q = fn(q, k, v)
+        return q
     try:
-        compiled = jax.jit(chained).lower(*inputs).compile()
+        compiled = jax.jit(chained).lower(q, k, v).compile()
     except Exception as error:
         if not may_fail:
             raise
         row = {"error": f"{type(error).__name__}: {str(error)[:400]}"}
         print(f"attention {name:9s} failed to compile: {row['error']}")
         return row, None
-    timing = time_calls(lambda: compiled(*inputs), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
-    return {"per_call_us": 1e6 * timing["median_s"] / args.depth}, np.asarray(compiled(*inputs), np.float32)
+    timing = time_calls(lambda: compiled(q, k, v), jax.block_until_ready, warmup=3, iters=args.iters, desc=name)
+    return {"per_call_us": 1e6 * timing["median_s"] / args.depth}, np.asarray(compiled(q, k, v), np.float32)
 
 
 def bench_attention(args, on_cpu: bool) -> dict:
     t, actions, heads, e = (64, 16, 4, 32) if on_cpu else (args.tokens, args.action_tokens, 32, 128)
     implementation = None if on_cpu else "cudnn"
     tilings = [pallas_attention.Tiling(16, 32, 4, 2)] if on_cpu else args.tilings
-    qkv = jax.random.normal(jax.random.key(0), (1, t, 3 * heads, e), jnp.bfloat16)
-    rotary = rotary_tables(jnp.arange(t)[None], e, 10000.0)
-    variants = attention_variants(t, actions, heads, implementation, tilings, interpret=on_cpu)
-    feed = lambda x, out: (x[0].at[:, :, :heads].set(out), x[1])  # the output becomes the next call's queries
+    keys = jax.random.split(jax.random.key(0), 3)
+    q, k, v = (jax.random.normal(key, (1, t, heads, e), jnp.bfloat16) for key in keys)
+    variants = attention_variants(t, actions, heads, e, implementation, tilings, interpret=on_cpu)
     reference = None
     rows = {}
     for name, fn in variants.items():
-        rows[name], out = time_chained(name, fn, (qkv, rotary), feed, args, may_fail=name.startswith("pallas_"))
+        rows[name], out = time_chained(name, fn, q, k, v, args, may_fail=name.startswith("pallas_"))
         if out is None:
             continue
         if name == "vla_mask":
@@ -138,8 +121,7 @@ def bench_attention(args, on_cpu: bool) -> dict:
             None if name in ("causal", "none") else float(np.max(np.abs(out - reference))))
         print(f"attention {name:9s} {rows[name]['per_call_us']:8.1f} us/call  diff {error}")
     record = {"tokens": t, "action_tokens": actions, "heads": heads, "head_dim": e, "depth": args.depth,
-              "implementation": implementation, "from": "the fused projection's q/k/v, rotary included",
-              "variants": rows}
+              "implementation": implementation, "variants": rows}
     if not on_cpu and jax.devices()[0].device_kind.startswith("NVIDIA H"):
         record["mosaic_causal"] = bench_mosaic_causal(args, heads, e)
     return record
@@ -166,8 +148,7 @@ def bench_mosaic_causal(args, heads: int, e: int) -> dict:
                 **{f"mosaic_kv{block_kv}": mosaic(block_kv) for block_kv in args.mosaic_block_kv}}
     rows, reference = {}, None
     for name, fn in variants.items():
-        rows[name], out = time_chained(name, fn, (q, k, v), lambda x, out: (out, *x[1:]), args,
-                                       may_fail=name != "cudnn_causal")
+        rows[name], out = time_chained(name, fn, q, k, v, args, may_fail=name != "cudnn_causal")
         if out is None:
             continue
         reference = out if reference is None else reference

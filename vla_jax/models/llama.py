@@ -26,7 +26,6 @@ from flax import traverse_util
 from vla_jax.models.lora import LORA_LEAVES, Dense, LoRAConfig
 from vla_jax.models.masking import AttentionMask
 from vla_jax.models.pallas_attention import vla_attention
-from vla_jax.models.rotary import apply_rotary, rotary_tables
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +84,21 @@ class RMSNorm(nn.Module):
         return (weight * normed).astype(x.dtype)
 
 
+def rotary_tables(positions: jax.Array, head_dim: int, theta: float) -> tuple[jax.Array, jax.Array]:
+    """[B, T] integer positions -> cos, sin of shape [B, T, 1, E] (both halves share frequencies)."""
+    inv_freq = 1.0 / (theta ** (jnp.arange(0, head_dim, 2, dtype=jnp.float32) / head_dim))
+    angles = positions.astype(jnp.float32)[..., None] * inv_freq
+    angles = jnp.concatenate([angles, angles], axis=-1)[:, :, None, :]
+    return jnp.cos(angles), jnp.sin(angles)
+
+
+def apply_rotary(x: jax.Array, cos: jax.Array, sin: jax.Array) -> jax.Array:
+    x32 = x.astype(jnp.float32)
+    first, second = jnp.split(x32, 2, axis=-1)
+    rotated = jnp.concatenate([-second, first], axis=-1)
+    return (x32 * cos + rotated * sin).astype(x.dtype)
+
+
 class Attention(nn.Module):
     config: LlamaConfig
     lora: LoRAConfig
@@ -99,27 +113,27 @@ class Attention(nn.Module):
         cfg = self.config
         b, t, _ = x.shape
         e = cfg.head_dim
-        heads = (cfg.heads, cfg.kv_heads, cfg.kv_heads)
         if cfg.fused_projections:
-            qkv = Dense(sum(heads) * e, self.lora, use_bias=False, dtype=self.dtype, name="qkv_proj")(x)
-            qkv = qkv.reshape(b, t, sum(heads), e)
-            q, k, v = jnp.split(qkv, [cfg.heads, cfg.heads + cfg.kv_heads], axis=2)
+            qkv = Dense((cfg.heads + 2 * cfg.kv_heads) * e, self.lora, use_bias=False, dtype=self.dtype,
+                        name="qkv_proj")(x)
+            q, k, v = jnp.split(qkv, [cfg.heads * e, (cfg.heads + cfg.kv_heads) * e], axis=-1)
         else:
-            q, k, v = (Dense(n * e, self.lora, use_bias=False, dtype=self.dtype, name=f"{part}_proj")(x).reshape(b, t, n, e)
-                       for part, n in zip("qkv", heads))
-            qkv = None
-        if cfg.attention == "pallas":  # the kernel reads q/k/v from one array and rotates q and k itself
-            qkv = jnp.concatenate([q, k, v], axis=2) if qkv is None else qkv
-            attended = vla_attention(qkv, rotary, mask, cfg.kv_heads, queries)
+            q = Dense(cfg.heads * e, self.lora, use_bias=False, dtype=self.dtype, name="q_proj")(x)
+            k = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="k_proj")(x)
+            v = Dense(cfg.kv_heads * e, self.lora, use_bias=False, dtype=self.dtype, name="v_proj")(x)
+        cos, sin = rotary
+        k = apply_rotary(k.reshape(b, t, cfg.kv_heads, e), cos, sin)
+        v = v.reshape(b, t, cfg.kv_heads, e)
+        if queries is not None:
+            q, cos, sin = q[:, -queries:], cos[:, -queries:], sin[:, -queries:]
+        tq = q.shape[1]
+        q = apply_rotary(q.reshape(b, tq, cfg.heads, e), cos, sin)
+        if cfg.attention == "pallas":
+            attended = vla_attention(q, k, v, mask)
         else:
-            cos, sin = rotary
-            k = apply_rotary(k, cos, sin)
-            if queries is not None:
-                q, cos, sin = q[:, -queries:], cos[:, -queries:], sin[:, -queries:]
-            attended = jax.nn.dot_product_attention(apply_rotary(q, cos, sin), k, v, mask=mask[:, :, t - q.shape[1]:],
-                                                    implementation=cfg.attention)
+            attended = jax.nn.dot_product_attention(q, k, v, mask=mask[:, :, t - tq:], implementation=cfg.attention)
         return Dense(cfg.width, self.lora, use_bias=False, dtype=self.dtype, name="o_proj")(
-            attended.reshape(b, attended.shape[1], cfg.heads * e))
+            attended.reshape(b, tq, cfg.heads * e))
 
 
 class SwiGLU(nn.Module):
