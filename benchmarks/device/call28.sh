@@ -10,29 +10,41 @@
 # finished steps measured; each step's results are packed as it ends):
 # 1. the change's serving path at 2 images, profiled (trace and optimised HLO kept for trace_summary);
 # 2. the committed tree, the same command;
-# 3. GEMM options no earlier call tried, as variants in one process with the committed tree's base
+# 3. the paired encoders alone (`bench_levers --levers paired_vits`: one after the other against
+#    paired, in one process) on the committed tree and on commit 4109010 (the twenty-first session:
+#    each tower's GELU on its own slice, concatenated, where the committed code selects between both
+#    forms computed everywhere, 13.7 us a paired block in call 24); the separate encoders are the
+#    same code in both trees, so the paired / separate ratios compare the two;
+# 4. GEMM options no earlier call tried, as variants in one process with the committed tree's base
 #    (chunks checked against the base program's): split-K forced to 1 (call 24: each paired-ViT
 #    block's MLP-down product is a split-K Triton GEMM at ~375 TFLOP/s, 28 us of ~136), the second
 #    GEMM fusion pass, priority fusion of hero-less fusions into Triton ones, the autotuner run
 #    after fusion;
-# 4. the training figures of issue 9 on the committed tree (calls 19-21 measured the thirteenth
+# 5. the training figures of issue 9 on the committed tree (calls 19-21 measured the thirteenth
 #    session's): LoRA r=32 at batch 6 with 2 images, the `paper` size's remat policy, then the
 #    PyTorch peer's (as call 19);
-# 5. the change's attention step alone (`bench_levers --levers attention` of 45fd9a7: 32 calls
+# 6. the change's attention step alone (`bench_levers --levers attention` of 45fd9a7: 32 calls
 #    chained from the fused projection's output, cuDNN's after XLA's split and rotary, the kernel at
 #    each tiling; on Hopper also JAX's Mosaic-GPU flash kernel plain causal at 768 tokens against
 #    cuDNN's causal at 768);
-# 6. 4 images at batch 6 on the committed tree (as call 21).
+# 7. 4 images at batch 6 on the committed tree (as call 21).
 # Prepare: rm -rf .perf .perf_rotary && mkdir -p .perf .perf_rotary \
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive 45fd9a7 vla_jax benchmarks configs experiments | tar -x -C .perf_rotary \
-#   && rm -rf .perf_rotary/benchmarks/results && cp benchmarks/device/call28.sh .perf_rotary/benchmarks/device/
-# run(command="cd .perf_rotary && bash benchmarks/device/call28.sh", carry=[".perf", ".perf_rotary"]).
+#   && rm -rf .perf_rotary/benchmarks/results && cp benchmarks/device/call28.sh .perf_rotary/benchmarks/device/ \
+#   && rm -rf .perf_gelu && mkdir -p .perf_gelu && git archive 4109010 vla_jax benchmarks configs experiments \
+#   | tar -x -C .perf_gelu && rm -rf .perf_gelu/benchmarks/results
+# run(command="cd .perf_rotary && bash benchmarks/device/call28.sh", carry=[".perf", ".perf_rotary", ".perf_gelu"]).
 source benchmarks/device/steps.sh
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
-committed() { local name=$1 limit=$2; shift 2; step $name $limit bash -c "cd ../.perf && PYTHONPATH=\$PWD $*"; }
+# `in_tree DIR NAME LIMIT_S CMD...`: the step NAME, CMD run in the tree ../DIR.
+in_tree() { local dir=$1 name=$2 limit=$3; shift 3; step $name $limit bash -c "cd ../$dir && PYTHONPATH=\$PWD $*"; }
+committed() { in_tree .perf "$@"; }
 profiled_infer 150 $infer --images 2
 committed committed 120 $infer --images 2 --out $R/committed.json
+vits="python3 -m benchmarks.bench_levers --levers paired_vits --images 2 --iters 100"
+committed vits_committed 100 $vits --out $R/vits_committed.json
+in_tree .perf_gelu vits_gelu 100 $vits --out $R/vits_gelu.json
 committed gemm_options 240 $infer --images 2 \
   --variant no_split_k=xla_gpu_experimental_force_split_k:1 \
   --variant gemm_fusion_v2=xla_gpu_experimental_gemm_fusion_v2:true \
