@@ -179,11 +179,11 @@ def _block(x: jax.Array, w: dict, modulation: jax.Array | None, *, configs: tupl
     if modulation is not None:
         x = x * (1 + modulation[:, :, None, 0]) + modulation[:, :, None, 1]
     h = dense(norm(x, "norm2"), "fc1")
-    # Each tower's GELU on its own slice, joined: a select of both forms would compute both
-    # everywhere (call 24: 13.7 us a paired block at 2 images); the slices' concatenation
-    # fuses into one kernel in which each element computes only its tower's form.
-    h = jnp.concatenate([gelu(h[i:i + 1], approximate=c.activation == "gelu_tanh")
-                         for i, c in enumerate(configs)], axis=0)
+    tanh = [c.activation == "gelu_tanh" for c in configs]
+    if len(set(tanh)) == 1:
+        h = gelu(h, approximate=tanh[0])
+    else:
+        h = jnp.where(np.asarray(tanh).reshape(g, 1, 1, 1), gelu(h, approximate=True), gelu(h))
     return x + dense(h, "fc2") * vec["ls2/gamma"]
 
 
