@@ -11,7 +11,7 @@
 # 1. the change's serving path at 2 images, profiled (trace and optimised HLO kept for trace_summary);
 # 2. the committed tree, the same command;
 # 3. the paired encoders alone (`bench_levers --levers paired_vits`: one after the other against
-#    paired, in one process) on the committed tree and on commit 4109010 (the twenty-first session:
+#    paired, in one process) on the committed tree and on commit 01e59bb (the twenty-first session:
 #    each tower's GELU on its own slice, concatenated, where the committed code selects between both
 #    forms computed everywhere, 13.7 us a paired block in call 24); the separate encoders are the
 #    same code in both trees, so the paired / separate ratios compare the two;
@@ -32,7 +32,7 @@
 #   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
 #   && git archive 45fd9a7 vla_jax benchmarks configs experiments | tar -x -C .perf_rotary \
 #   && rm -rf .perf_rotary/benchmarks/results && cp benchmarks/device/call28.sh .perf_rotary/benchmarks/device/ \
-#   && rm -rf .perf_gelu && mkdir -p .perf_gelu && git archive 4109010 vla_jax benchmarks configs experiments \
+#   && rm -rf .perf_gelu && mkdir -p .perf_gelu && git archive 01e59bb vla_jax benchmarks configs experiments \
 #   | tar -x -C .perf_gelu && rm -rf .perf_gelu/benchmarks/results
 # run(command="cd .perf_rotary && bash benchmarks/device/call28.sh", carry=[".perf", ".perf_rotary", ".perf_gelu"]).
 source benchmarks/device/steps.sh
