@@ -1,5 +1,6 @@
 #!/bin/bash
-# Device call 28 (prepared in the twentieth session; no machine could be started in it): commit
+# Device call 28 (prepared in the twentieth session, extended in the twenty-first; no machine could
+# be started in either): commit
 # 45fd9a7 moves the LLM's rotary embedding and the q/k/v split into `pallas_attention`'s kernel
 # (it reads each head where the fused projection wrote them and turns q and k as it loads them;
 # call 24's profile had a layer's two rotary fusions and the value slice at ~13 us between the
@@ -28,12 +29,11 @@
 #    each tiling; on Hopper also JAX's Mosaic-GPU flash kernel plain causal at 768 tokens against
 #    cuDNN's causal at 768);
 # 7. 4 images at batch 6 on the committed tree (as call 21).
-# Prepare: rm -rf .perf .perf_rotary && mkdir -p .perf .perf_rotary \
-#   && cp -r vla_jax benchmarks configs experiments .perf/ && rm -rf .perf/benchmarks/results \
+# Prepare: rm -rf .perf .perf_rotary .perf_gelu && mkdir -p .perf .perf_rotary .perf_gelu \
+#   && cp -r vla_jax benchmarks configs experiments .perf/ \
 #   && git archive 45fd9a7 vla_jax benchmarks configs experiments | tar -x -C .perf_rotary \
-#   && rm -rf .perf_rotary/benchmarks/results && cp benchmarks/device/call28.sh .perf_rotary/benchmarks/device/ \
-#   && rm -rf .perf_gelu && mkdir -p .perf_gelu && git archive 01e59bb vla_jax benchmarks configs experiments \
-#   | tar -x -C .perf_gelu && rm -rf .perf_gelu/benchmarks/results
+#   && git archive 01e59bb vla_jax benchmarks configs experiments | tar -x -C .perf_gelu \
+#   && rm -rf .perf*/benchmarks/results && cp benchmarks/device/call28.sh .perf_rotary/benchmarks/device/
 # run(command="cd .perf_rotary && bash benchmarks/device/call28.sh", carry=[".perf", ".perf_rotary", ".perf_gelu"]).
 source benchmarks/device/steps.sh
 infer="python3 -m benchmarks.bench_infer --size paper --attention cudnn --warmup 5 --iters 50"
