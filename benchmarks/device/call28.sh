@@ -1,6 +1,6 @@
 #!/bin/bash
 # Device call 28 (prepared in the twentieth session, extended in the twenty-first; no machine could
-# be started in either; ran in the twenty-second on an H200, cut at 600 s in step 6:
+# be started in either; ran in the twenty-second on an H200, cut at 600 s in step 5:
 # benchmarks/results/2026-12-15_h200_session22/call28/, docs/PERFORMANCE.md): commit
 # 45fd9a7 moves the LLM's rotary embedding and the q/k/v split into `pallas_attention`'s kernel
 # (it reads each head where the fused projection wrote them and turns q and k as it loads them;
