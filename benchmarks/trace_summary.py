@@ -16,7 +16,9 @@ writes them, one file per program; a kernel is looked up in the module its trace
 each kernel is also attributed to the model stage its HLO instruction's `op_name` names
 (`.../VLA/dino/...` or `.../VLA.encode/dino/...` -> `dino`); library kernels (cuBLAS, cuDNN, memsets), which carry no HLO
 name in a trace, take the stage of the kernel before them. Each stage gets its kernels' time and
-its span (kernels plus the idle time before each). With `--infer-json` (bench_infer's output, which
+its span (kernels plus the idle time before each). Then the idle time inside the calls is charged to
+the kernel family it waits before, a memset and the idle around it to the kernel after the memset
+(the library calls' memsets: the waits they add are the library call's, not the memset's). With `--infer-json` (bench_infer's output, which
 records each image count's matrix-product FLOPs per stage and the card's matmul rate) each stage's
 time is also set against its own FLOP floor.
 """
@@ -75,6 +77,24 @@ def family(name: str) -> str:
 
 # An instruction line of the HLO text: its name, and the op_name / deduplicated_name of its metadata.
 _HLO_LINE = re.compile(r'^\s*(?:ROOT )?%([\w.\-]+) = .*?op_name="([^"]*)"(?:.*?deduplicated_name="([^"]*)")?')
+
+
+def idle_before(call: list[dict]) -> tuple[collections.Counter, collections.Counter]:
+    """The idle microseconds before each kernel family in one call, and how many such waits: a
+    memset (`Memset ...`), its own time and the idle on either side go to the family of the kernel
+    that follows it."""
+    idle, waits = collections.Counter(), collections.Counter()
+    pending = 0.0  # memset time and idle carried forward to the next non-memset kernel
+    for previous, current in zip(call, call[1:]):
+        pending += max(0.0, current["ts"] - (previous["ts"] + previous["dur"]))
+        if current["name"].lower().startswith("memset"):
+            pending += current["dur"]
+            continue
+        if pending > 0:
+            idle[family(current["name"])] += pending
+            waits[family(current["name"])] += 1
+        pending = 0.0
+    return idle, waits
 
 
 def stage_of(op_name: str) -> str:
@@ -197,6 +217,13 @@ def main(argv=None) -> None:
     print("by family:")
     for name, us in by_family.most_common(args.top):
         print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{family_count[name]:.0f}")
+    idle, waits = collections.Counter(), collections.Counter()
+    for call in full:
+        for total, part in zip((idle, waits), idle_before(call)):
+            total.update({name: value / len(full) for name, value in part.items()})
+    print("idle (and memsets) before each kernel family:")
+    for name, us in idle.most_common(args.top):
+        print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{waits[name]:.0f}  ({us / waits[name]:.2f} us each)")
     if args.hlo:
         stages = {}
         for path in args.hlo:

@@ -154,6 +154,24 @@ def test_trace_summary_splits_calls_at_idle_gaps_and_sums_kernel_time(tmp_path, 
     assert re.search(r"loop_add_fusion\s+0\.030 ms  x2", family), family
 
 
+def test_trace_summary_charges_idle_and_memsets_to_the_kernel_they_precede(tmp_path, capsys):
+    def kernel(name, ts, dur):
+        return {"ph": "X", "pid": 1, "tid": 7, "name": name, "ts": ts, "dur": dur}
+    # fusion 0-5, 1 us idle, memset 6-7, 3 us idle, gemm 10-100; attention right after; 4 us idle,
+    # the next layer's fusion (another numeric suffix, the same family).
+    call = [kernel("fusion_713", 0, 5), kernel("Memset 0", 6, 1), kernel("nvjet_sm90_a", 10, 90),
+            kernel("vla_attention", 100, 40), kernel("fusion_712", 144, 6)]
+    idle, waits = trace_summary.idle_before(call)
+    assert idle == {"nvjet_sm90_a": 5.0, "fusion": 4.0} and waits == {"nvjet_sm90_a": 1, "fusion": 1}
+    events = [{"ph": "M", "pid": 1, "name": "process_name", "args": {"name": "/device:GPU:0"}}] + call
+    path = tmp_path / "t.trace.json.gz"
+    with gzip.open(path, "wt") as handle:
+        json.dump({"traceEvents": events}, handle)
+    trace_summary.main([str(path)])
+    idle_table = capsys.readouterr().out.split("idle (and memsets) before each kernel family:")[1]
+    assert re.search(r"nvjet_sm90_a\s+0\.005 ms  x1  \(5\.00 us each\)", idle_table), idle_table
+
+
 def test_trace_summary_starts_a_call_where_its_first_program_starts_again():
     """Serving's encode and decode programs run back to back; one call's encoder can follow the
     previous call's decoder closer than the idle gap, and still begins a new call."""
