@@ -9,16 +9,16 @@ prints the span from the first kernel's start to the last one's end, the kernels
 the idle rest. Then the kernels are grouped by name (times per call, averaged over the calls), by
 family (the name without XLA's numeric suffix, so the per-layer copies of one fusion, e.g.
 `loop_convert_fusion_12` and `_57`, add up) and by kind: cuBLAS matrix products (`nvjet`/`gemm`),
-cuDNN attention (`sdpa`/`fmha`), XLA fusions, and the rest.
+cuDNN attention (`sdpa`/`fmha`), XLA fusions, and the rest. Then the idle time inside the calls
+is charged to the kernel family it waits before: a memset and the idle on either side of it count
+for the kernel after the memset (the memsets a library call needs are that call's waits).
 
 With `--hlo` (the programs' optimised HLO texts, as `--xla_dump_to ... --xla_dump_hlo_as_text`
 writes them, one file per program; a kernel is looked up in the module its trace event names)
 each kernel is also attributed to the model stage its HLO instruction's `op_name` names
 (`.../VLA/dino/...` or `.../VLA.encode/dino/...` -> `dino`); library kernels (cuBLAS, cuDNN, memsets), which carry no HLO
 name in a trace, take the stage of the kernel before them. Each stage gets its kernels' time and
-its span (kernels plus the idle time before each). Then the idle time inside the calls is charged to
-the kernel family it waits before, a memset and the idle around it to the kernel after the memset
-(the library calls' memsets: the waits they add are the library call's, not the memset's). With `--infer-json` (bench_infer's output, which
+its span (kernels plus the idle time before each). With `--infer-json` (bench_infer's output, which
 records each image count's matrix-product FLOPs per stage and the card's matmul rate) each stage's
 time is also set against its own FLOP floor.
 """
