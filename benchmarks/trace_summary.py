@@ -219,8 +219,10 @@ def main(argv=None) -> None:
         print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{family_count[name]:.0f}")
     idle, waits = collections.Counter(), collections.Counter()
     for call in full:
-        for total, part in zip((idle, waits), idle_before(call)):
-            total.update({name: value / len(full) for name, value in part.items()})
+        call_idle, call_waits = idle_before(call)
+        for name in call_idle:
+            idle[name] += call_idle[name] / len(full)
+            waits[name] += call_waits[name] / len(full)
     print("idle (and memsets) before each kernel family:")
     for name, us in idle.most_common(args.top):
         print(f"  {name[:64]:<64} {us / 1e3:7.3f} ms  x{waits[name]:.0f}  ({us / waits[name]:.2f} us each)")
