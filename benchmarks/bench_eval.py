@@ -32,12 +32,12 @@ from vla_jax.actions.normalize import NormStats
 from vla_jax.control.chunking import ChunkingConfig
 from vla_jax.data.tokenizer import ByteTokenizer
 from vla_jax.data.transforms import ObservationTransform
-from vla_jax.eval.policies import TrainedPolicy
 from vla_jax.eval.config import RolloutConfig
+from vla_jax.eval.policies import TrainedPolicy
 from vla_jax.eval.rollout import evaluate
+from vla_jax.inference.checkpoint_policy import CheckpointPolicy
 from vla_jax.models import sizes, vla
-from vla_jax.serve.checkpoint_policy import CheckpointPolicy
-from vla_jax.sim.scene import CAMERAS
+from vla_jax.rig import CAMERAS
 
 
 def random_stats(seed: int = 0, frames: int = 512) -> dict:

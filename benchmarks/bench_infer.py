@@ -3,7 +3,7 @@
     python benchmarks/bench_infer.py --size paper --images 1 2 4 --out infer.json
 
 For each image count: random bf16 weights (LoRA merged), a uint8 observation on the host, and
-`vla_jax.models.inference.Predict`'s compiled programs (the prompt's FiLM modulations, pixel
+`vla_jax.inference.predict.Predict`'s compiled programs (the prompt's FiLM modulations, pixel
 normalisation, SigLIP, DINOv2, projector, LLaMA, action head, codec decode); the timed call goes
 from host numpy to a host numpy [1, K, 23] chunk, with the same prompt every call (as in an
 episode: the modulations are computed once). Also timed: the same with a prompt that changes every
@@ -12,7 +12,7 @@ device ("device"), which separates the transfers from the model; and, unprofiled
 host time goes ("host_split": each program's dispatch, the call until it returns, the wait for the
 chunk). The floor is the call's matmul FLOPs (vla_jax.models.flops,
 counted on the serving config the call runs) over the card's bf16 matmul rate measured in the same
-run (bf16 outputs, as the model's products; the float32-output rate of earlier sessions is
+run (bf16 outputs, as the model's products; the rate with float32 outputs cast afterwards is
 recorded beside it).
 """
 
@@ -33,7 +33,8 @@ from benchmarks.harness import (enable_compilation_cache, environment, jax_devic
                                 measured_matmul_tflops, random_params, time_calls, write_json)
 from vla_jax.actions.codec import ActionCodec, fit_pca
 from vla_jax.actions.normalize import NormStats
-from vla_jax.models import flops, inference, vla
+from vla_jax.inference import predict as inference
+from vla_jax.models import flops, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 
@@ -219,8 +220,7 @@ def main(argv=None) -> dict:
                           attention=args.attention)
     rate = measured_matmul_tflops()
     rate_float32_output = measured_matmul_tflops(float32_output=True)
-    print(f"bf16 matmul rate {rate:.0f} TFLOP/s ({rate_float32_output:.0f} with float32 outputs, "
-          f"the fifth session's measurement)")
+    print(f"bf16 matmul rate {rate:.0f} TFLOP/s ({rate_float32_output:.0f} with float32 outputs)")
     params, build_s = build_params(config, seed=0)
     print(f"parameters built in {build_s:.1f} s: buffers per program "
           f"{ {stage: len(jax.tree.leaves(tree)) for stage, tree in params.items()} }")

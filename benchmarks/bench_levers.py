@@ -19,7 +19,7 @@
   the same kernels as one stacked [depth, D, D] argument sliced inside the program (a copy per
   slice would show as time).
 - `paired_vits`: the serving encoders alone (`--images` images, the model's dtype, cuDNN attention,
-  FiLM), run one after the other (`vit.ViT`) against paired (`vla_jax.models.paired_vits`: DINOv2
+  FiLM), run one after the other (`vit.ViT`) against paired (`vla_jax.inference.paired_vits`: DINOv2
   zero-padded to SigLIP's width and tokens, the 23 shared blocks' products batched over both), and
   how far the two outputs differ.
 Shapes shrink on the CPU so the script runs in the test suite.
@@ -36,10 +36,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from benchmarks.harness import environment, jax_device_info, random_params, time_calls, write_json
-from vla_jax.models import inference, pallas_attention
+from vla_jax.inference import predict as inference
+from vla_jax.inference.paired_vits import TOWERS, Pairing, pair_vit_params, paired_features
+from vla_jax.models import pallas_attention
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.masking import AttentionMask
-from vla_jax.models.paired_vits import TOWERS, Pairing, pair_vit_params, paired_features
 from vla_jax.models.sizes import get_config
 from vla_jax.models.vit import ViT
 

@@ -13,19 +13,16 @@ import dataclasses
 import json
 import os
 import platform
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tqdm import tqdm
 
-from tqdm import tqdm  # noqa: E402
-
-from vla_jax.data.build import build_dataset  # noqa: E402
-from vla_jax.data.loader import Loader, LoaderConfig  # noqa: E402
-from vla_jax.data.postprocess import postprocess  # noqa: E402
-from vla_jax.data.synthetic import write_synthetic_recording  # noqa: E402
+from vla_jax.data.build import build_dataset
+from vla_jax.data.loader import Loader, LoaderConfig
+from vla_jax.data.postprocess import postprocess
+from vla_jax.data.synthetic import write_synthetic_recording
 
 
 def main() -> None:

@@ -33,10 +33,10 @@ import torch.nn.functional as F
 from torch import nn
 
 from benchmarks.harness import environment, time_calls, write_json
+from vla_jax.actions.proprio import PROPRIO_FEATURES
 from vla_jax.models.flops import count_flops
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
-from vla_jax.models.proprio import PROPRIO_FEATURES
 from vla_jax.models.vla import VLAConfig
 
 TIMM_NAMES = {"dino": "vit_large_patch14_reg4_dinov2", "siglip": "vit_so400m_patch14_siglip_224"}

@@ -33,10 +33,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from anywhere
-
+from vla_jax.inference.policy import warmup_observation
 from vla_jax.serve.client import PolicyClient
-from vla_jax.serve.policy import warmup_observation
 
 STAGES = ("roundtrip_ms", "network_ms", "receive_ms", "queue_ms", "preprocess_ms", "model_ms", "decode_ms", "server_ms")
 READY = re.compile(r"serving .* on (ws://\S+)")
@@ -115,7 +113,7 @@ def main() -> None:
     process, uri = start_server(os.path.abspath(args.checkpoint), args.start_timeout)
     try:
         with PolicyClient(uri, timeout_s=120) as client:
-            raw_meta = client.request({"type": "metadata"})
+            raw_meta = client.metadata_message
             spec = client.metadata()
             obs = observation(spec, 0)
             for _ in range(5):

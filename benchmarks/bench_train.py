@@ -43,7 +43,6 @@ def synthetic_batch(config: vla.VLAConfig, batch_size: int, num_images: int, pro
             "tokens": rng.integers(3, config.llm.vocab_size, (b, prompt_length), dtype=np.int32),
             "token_mask": np.ones((b, prompt_length), bool),
             "proprio": rng.normal(size=(b, config.proprio_history, 23)).astype(np.float32),
-            "proprio_pad": np.zeros((b, config.proprio_history), bool),
             "actions": rng.normal(size=(b, k, config.action_dim)).astype(np.float32),
             "keypoints": rng.uniform(size=(b, n, 21, 2)).astype(np.float32)}
 

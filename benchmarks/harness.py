@@ -69,7 +69,7 @@ def write_json(path: str | os.PathLike | None, record: dict) -> None:
 
 def enable_compilation_cache(directory: str) -> None:
     """JAX's persistent compilation cache, so a program compiled twice (AOT and through jit, or in two
-    benchmark processes of one session) compiles once."""
+    benchmark processes on one machine) compiles once."""
     import jax
 
     jax.config.update("jax_compilation_cache_dir", directory)
@@ -120,9 +120,9 @@ def measured_matmul_tflops(size: int = 8192, batch: int = 8, iters: int = 20, fl
     """The card's bf16 matrix-product rate through JAX (float32 accumulation), on random data.
 
     `batch` products per call, so launch and synchronisation overheads vanish from the rate. The
-    products write bfloat16, as the model's do. `float32_output` is the measurement used through
-    the fifth session: float32 products cast to bfloat16 afterwards, whose extra writes and cast
-    held the rate at ~620-640 TFLOP/s on an H100 where the model's own products ran at ~710.
+    products write bfloat16, as the model's do. `float32_output`: float32 products cast to
+    bfloat16 afterwards, whose extra writes and cast hold the rate at ~620-640 TFLOP/s on an H100
+    where the model's own products run at ~710; kept to compare with figures taken that way.
     """
     import jax
     import jax.numpy as jnp

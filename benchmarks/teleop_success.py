@@ -1,6 +1,6 @@
 """Measure the scripted teleoperator's success rate per task and collaborator (C MuJoCo, batched).
 
-    python benchmarks/teleop_success.py --episodes 40 --out benchmarks/results/teleop_success.json
+    python benchmarks/teleop_success.py --episodes 40 --out runs/teleop_success.json
 """
 
 from __future__ import annotations

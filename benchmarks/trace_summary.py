@@ -1,6 +1,6 @@
 """Where a profiled program's GPU time goes: per call, busy vs idle, and the costliest kernels.
 
-    python benchmarks/trace_summary.py benchmarks/results/2026-12-12_h100/infer_trace.json.gz
+    python benchmarks/trace_summary.py TRACE.json.gz   (the perfetto trace under bench_infer --profile DIR)
 
 Reads the perfetto trace that `bench_infer.py --profile DIR` writes (`jax.profiler`, three calls of
 the compiled program on device-resident inputs). Kernels on the GPU are split into calls wherever

@@ -1,15 +1,15 @@
 """`--size tiny|small|paper`: the model size and the run length and data volume that suit it.
 
 tiny: every test; seconds on a CPU. small: the default CPU experiments, sized for
-`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation: 14 min 20 s to
-20 min 26 s on two cores of the same machine type, docs/HISTORY.md) to beat the trivial baselines
-on every error: 1600 steps of batch 16 (~6 epochs of the 80-episode dataset) take the position,
-hand-joint and compact-space errors to 28-49 % of the better baseline's and the end-effector
-rotation to 77-83 %. The rotation is the slow one: the wrist's yaw turn to the cube is not resolved by 32-px images, but its rest follows from the
+`experiments/run.py --exp ablation_film` (data generation, two arms, evaluation: about 16 min on
+two cores, README.md) to beat the trivial baselines on every error: 1600 steps of batch 16 (~6
+epochs of the 80-episode dataset) take the position, hand-joint and compact-space errors to 27-49 %
+of the better baseline's and the end-effector rotation to 72-74 %. The rotation is the slow one:
+the wrist's yaw turn to the cube is not resolved by 32-px images, but its rest follows from the
 proprio history's motion, which the model reads once the increments are standardised
-(`vla_jax.models.proprio`); at 800 steps it stayed at 93 %, at 99 % with raw increments
-(docs/HISTORY.md). 80 rather than 40 episodes took the rotation from 112 % to 98 % (raw
-increments) and every other error down by 1-2 points, for ~2 more minutes of simulation.
+(`vla_jax.actions.proprio`); at 800 steps it stayed at 93 %, at 99 % with raw increments. 80
+rather than 40 episodes took the rotation from 112 % to 98 % (raw increments) and every other
+error down by 1-2 points, for ~2 more minutes of simulation.
 paper: the paper's hyperparameters at the 7B size, for a multi-GPU machine.
 """
 
@@ -36,7 +36,7 @@ SIZES.register("tiny", SizePreset("tiny", "tests: tiny model, a handful of steps
     "eval.batch_size": 8,
 }))
 
-SIZES.register("small", SizePreset("small", "default CPU experiments: from scratch, ~minutes per arm", "small", {
+SMALL = {
     "data.episodes": 80,
     "data.sim_image_size": 64,
     "data.heldout_episodes": 10,
@@ -62,6 +62,17 @@ SIZES.register("small", SizePreset("small", "default CPU experiments: from scrat
     # (docs/EVALUATION.md, "Chunking at the small size").
     "eval.closed_loop.n_worlds": 16,
     "eval.closed_loop.rollout.chunking.mode": "ensemble",
+}
+SIZES.register("small", SizePreset("small", "default CPU experiments: from scratch, ~minutes per arm", "small", SMALL))
+
+# study: the small model trained for closed-loop success rather than for the main job's time limit
+# (docs/EVALUATION.md, "What the recipe is made of"), evaluated on 64 worlds per task and
+# collaborator, every 400-step checkpoint kept for the learning curve.
+SIZES.register("study", SizePreset("study", "the small model's closed-loop recipe: longer training, 64 worlds", "small", {
+    **SMALL,
+    "train.steps": 4000,
+    "train.keep_checkpoints": 10,
+    "eval.closed_loop.n_worlds": 64,
 }))
 
 # The paper: batch 6 per GPU x 4 H100 = 24, 20 epochs, lr 3e-4, LoRA 32, chunk 16, proprio
@@ -81,12 +92,12 @@ SIZES.register("paper", SizePreset("paper", "the paper's recipe at 7B (GPU)", "p
     "train.frozen_dtype": "bfloat16",
     "model.lora.rank": 32,
     "model.head_hidden": 1024,
-    # Measured at batch 6 on one H100/H200 (docs/PERFORMANCE.md, "GPU"): scanned LLM layers with
+    # Measured at batch 6 on one H100/H200 (docs/PERFORMANCE.md, "Levers"): scanned LLM layers with
     # full rematerialisation fit 4 images in an 80 GB card (44.1 GiB on an H100); the lighter
     # "dots_with_no_batch_dims_saveable" is 1.11-1.13x faster but takes 71.7 GiB at 4 images and
     # 53.3 at 2, so full remat stays for the headroom. cuDNN's flash attention in the LLM; XLA's in
     # the ViTs, whose 261-token sequences cuDNN's flash backward rejects.
-    # Inference unrolls the layers again (vla_jax.models.inference).
+    # Inference unrolls the layers again (vla_jax.inference.predict).
     "model.llm.scan_layers": True,
     "model.llm.remat_policy": "nothing_saveable",
     "model.llm.attention": "cudnn",

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from benchmarks import bench_infer, bench_levers, bench_peer_torch, bench_train, harness, trace_summary
-from vla_jax.models import flops, inference, vla
+from vla_jax.inference import predict as inference
+from vla_jax.models import flops, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 

@@ -5,24 +5,26 @@ post-processed trajectories they came from.
 """
 
 import dataclasses
+import importlib.util
 import json
 import shutil
 
 import numpy as np
 import pytest
 
+from vla_jax.actions.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_FEATURES, frame_features
 from vla_jax.data import postprocess as pp
 from vla_jax.data.build import build_dataset, main as build_main
-from vla_jax.data.dataset import read_episodes, split_trajectories
-from vla_jax.data.loader import Loader, LoaderConfig, LoaderState, chunk_indices, history_indices, shard_batch
+from vla_jax.data.dataset import episode_rewards, read_episodes, split_trajectories, tfds_folder
+from vla_jax.data.loader import Loader, LoaderConfig, LoaderState, chunk_indices, history_indices
 from vla_jax.data.recording import decode_jpeg
 from vla_jax.data.stats import read_stats, stats_are_current
 from vla_jax.data.synthetic import write_synthetic_recording
 from vla_jax.data.trajectory import read_trajectory
 from vla_jax.data.transforms import DINO_NORMALIZE, IMAGENET_MEAN, IMAGENET_STD, SIGLIP_NORMALIZE, ResizeImage
-from vla_jax.experiment.datasets import dataset_name, ensure_dataset
-from vla_jax.models.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_FEATURES, frame_features
+from vla_jax.experiment.datasets import PROCESSED, build_name, dataset_name, ensure_dataset
 
+SUCCESS_TIME_S = 0.55  # ep0 succeeds here: at 10 Hz from t = 0, tick 6 (0.6 s) is the first at or after it
 SMALL = LoaderConfig(batch_size=4, image_size=16, workers=2, prefetch=2, max_prompt_len=32)
 
 
@@ -31,7 +33,8 @@ def dataset(tmp_path_factory):
     root = tmp_path_factory.mktemp("ds")
     for i in range(4):
         write_synthetic_recording(root / "raw" / f"ep{i}.h5", seed=i, duration_s=1.8 + 0.2 * i, image_size=24,
-                                  task=("pick", "pass")[i % 2], target_cube=(0, 1, -1, 0)[i], collaborator="AB"[i // 2])
+                                  task=("pick", "pass")[i % 2], target_cube=(0, 1, -1, 0)[i], collaborator="AB"[i // 2],
+                                  outcome={"success": True, "success_time": SUCCESS_TIME_S} if i == 0 else None)
     pp.postprocess(root / "raw", root / "ds")
     stats = build_dataset(root / "ds", val_fraction=0.25, seed=3)
     return root / "ds", stats
@@ -92,8 +95,10 @@ def test_stale_stats_are_named_and_refreshed_in_place(dataset, tmp_path, capsys)
     assert json.loads((copy / "stats.json").read_text()) == json.loads(json.dumps(stats))
     assert sorted(p.relative_to(copy) for p in (copy / "tfds").rglob("*")) == tfds_files
     assert stats_are_current(copy) and not list(copy.glob(".stats.json.tmp-*"))
-    cached = tmp_path / "root" / dataset_name("pick", ("A",), 4, 0, 24) / "dataset"
-    shutil.copytree(path, cached)
+    folder = tmp_path / "root" / dataset_name("pick", ("A",), 4, 0, 24)
+    shutil.copytree(path, folder / PROCESSED)
+    cached = folder / build_name(0.25, 16)
+    shutil.copytree(path, cached, ignore=shutil.ignore_patterns("trajectories"))
     (cached / "stats.json").write_text(json.dumps(old))
     assert ensure_dataset(tmp_path / "root", "pick", ("A",), 4, 0, 0.25, 16, image_size=24) == cached
     assert json.loads((cached / "stats.json").read_text()) == json.loads(json.dumps(stats))
@@ -114,7 +119,8 @@ def test_split_is_deterministic_by_trajectory():
 def test_build_refuses_to_overwrite(dataset, capsys):
     path, _ = dataset
     assert build_main(["--processed", str(path)]) == 1
-    assert "already there" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "already built there" in err and "--replace" in err
 
 
 def test_episodes_read_back_without_tensorflow(dataset):
@@ -132,13 +138,73 @@ def test_episodes_read_back_without_tensorflow(dataset):
         assert ep.images["front"] == traj.images["front"] and ep.prompt == traj.prompt
 
 
+def _rlds_records(path):
+    import tensorflow_datasets as tfds
+
+    builder = tfds.builder_from_directory(str(tfds_folder(path)))
+    skip = {"steps": {"observation": {f"image_{c}": tfds.decode.SkipDecoding() for c in builder.info.metadata["cameras"]}}}
+    for split in builder.info.splits:
+        source = builder.as_data_source(split=split, decoders=skip)
+        yield from (source[i] for i in range(len(source)))
+
+
+def test_rlds_reward_discount_and_source(dataset):
+    """reward 1 at the first tick at or after the recorded success (0 where none is recorded),
+    discount 1 throughout, and the source is the recording's own file name."""
+    path, _ = dataset
+    records = {r["episode_metadata"]["trajectory_id"].decode(): r for r in _rlds_records(path)}
+    assert sorted(records) == ["ep0", "ep1", "ep2", "ep3"]
+    for name, record in records.items():
+        steps = [record["steps"][t] for t in range(len(record["steps"]))]
+        reward = np.array([s["reward"] for s in steps])
+        expected = np.zeros(len(steps), np.float32)
+        if name == "ep0":
+            expected[6] = 1.0
+        np.testing.assert_array_equal(reward, expected)
+        np.testing.assert_array_equal([s["discount"] for s in steps], np.ones(len(steps), np.float32))
+        assert [bool(s["is_last"]) for s in steps] == [False] * (len(steps) - 1) + [True]
+        assert record["episode_metadata"]["source"].decode() == f"{name}.h5"
+
+
+def test_episode_rewards_closed_form():
+    ticks = np.arange(5) / 10.0
+    np.testing.assert_array_equal(episode_rewards(ticks, {"success": True, "success_time": 0.2}), [0, 0, 1, 0, 0])
+    np.testing.assert_array_equal(episode_rewards(ticks, {"success": True, "success_time": 0.21}), [0, 0, 0, 1, 0])
+    np.testing.assert_array_equal(episode_rewards(ticks, {"success": True, "success_time": 9.0}), [0, 0, 0, 0, 1])
+    for extra in ({}, {"success": False, "success_time": 0.2}, {"success": True}):  # no success recorded
+        np.testing.assert_array_equal(episode_rewards(ticks, extra), np.zeros(5))
+
+
+def test_tfrecord_build_reads_through_tf_data(dataset, tmp_path):
+    pytest.importorskip("tensorflow", reason="TensorFlow is not installed: TFDS writes and reads tfrecord only with it")
+    import tensorflow_datasets as tfds
+
+    path, _ = dataset
+    shutil.copytree(path / "trajectories", tmp_path / "ds" / "trajectories")
+    assert build_main(["--processed", str(tmp_path / "ds"), "--file-format", "tfrecord"]) == 0
+    builder = tfds.builder_from_directory(str(tfds_folder(tmp_path / "ds")))
+    episodes = {}
+    for split in builder.info.splits:
+        for episode in builder.as_dataset(split=split).as_numpy_iterator():
+            episodes[episode["episode_metadata"]["trajectory_id"].decode()] = episode
+    for name, episode in episodes.items():
+        traj = read_trajectory(path / "trajectories" / f"{name}.h5")
+        np.testing.assert_array_equal(np.stack(list(episode["steps"]["action"])), traj.action)
+    assert sorted(episodes) == ["ep0", "ep1", "ep2", "ep3"]
+
+
+def test_tfrecord_without_tensorflow_is_a_clear_error(dataset, tmp_path, capsys):
+    if importlib.util.find_spec("tensorflow") is not None:
+        pytest.skip("TensorFlow is installed: the tfrecord build itself is tested")
+    path, _ = dataset
+    assert build_main(["--processed", str(path), "--out", str(tmp_path / "out"), "--file-format", "tfrecord"]) == 1
+    assert "tfrecord needs TensorFlow" in capsys.readouterr().err and not (tmp_path / "out").exists()
+
+
 def test_history_and_chunk_indices():
-    idx, pad = history_indices(0, 3)
-    np.testing.assert_array_equal(idx, [0, 0, 0])
-    np.testing.assert_array_equal(pad, [True, True, False])
-    idx, pad = history_indices(1, 2)
-    np.testing.assert_array_equal(idx, [0, 1])
-    np.testing.assert_array_equal(pad, [False, False])
+    np.testing.assert_array_equal(history_indices(0, 3), [0, 0, 0])
+    np.testing.assert_array_equal(history_indices(1, 2), [0, 1])
+    np.testing.assert_array_equal(history_indices(5, 3), [3, 4, 5])
     idx, mask = chunk_indices(8, 4, 10)
     np.testing.assert_array_equal(idx, [8, 9, 9, 9])
     np.testing.assert_array_equal(mask, [True, True, False, False])
@@ -150,7 +216,6 @@ def test_samples_at_episode_start_and_end(dataset):
     ep = loader.episodes[0]
     first = loader.sample(0, 0)
     np.testing.assert_array_equal(first["proprio"], np.stack([ep.state[0], ep.state[0]]))
-    np.testing.assert_array_equal(first["proprio_pad"], [True, False])
     np.testing.assert_array_equal(first["state"], ep.state[0])
     np.testing.assert_array_equal(first["raw_actions"], ep.action[:16])
     assert first["action_mask"].all()
@@ -160,7 +225,6 @@ def test_samples_at_episode_start_and_end(dataset):
     np.testing.assert_array_equal(last["raw_actions"][:3], ep.action[t:])
     np.testing.assert_array_equal(last["raw_actions"][3:], np.repeat(ep.action[-1:], 13, axis=0))
     np.testing.assert_array_equal(last["proprio"], ep.state[t - 1 : t + 1])
-    assert not last["proprio_pad"].any()
 
 
 def test_batch_contract_shapes_and_values(dataset):
@@ -170,7 +234,7 @@ def test_batch_contract_shapes_and_values(dataset):
     b, n, r = 4, 4, 16
     expected = {"pixels_siglip": ((b, n, r, r, 3), np.float32), "pixels_dino": ((b, n, r, r, 3), np.float32),
                 "tokens": ((b, 32), np.int32), "token_mask": ((b, 32), np.bool_), "proprio": ((b, 2, 23), np.float32),
-                "proprio_pad": ((b, 2), np.bool_), "state": ((b, 23), np.float32),
+                "state": ((b, 23), np.float32),
                 "raw_actions": ((b, 16, 23), np.float32), "action_mask": ((b, 16), np.bool_),
                 "keypoints": ((b, n, 21, 2), np.float32), "keypoints_visible": ((b, n), np.bool_),
                 "target_cube": ((b,), np.int32), "collaborator": ((b,), np.int32)}
@@ -241,13 +305,6 @@ def test_resume_continues_the_same_stream(dataset):
         resumed.restore(LoaderState(0, 0, seed=99))
 
 
-def test_shard_batch():
-    batch = {"x": np.arange(24).reshape(8, 3), "y": np.arange(8)}
-    sharded = shard_batch(batch, 4)
-    assert sharded["x"].shape == (4, 2, 3) and sharded["y"].shape == (4, 2)
-    np.testing.assert_array_equal(sharded["x"][1, 0], [6, 7, 8])
-    with pytest.raises(ValueError, match="divisible"):
-        shard_batch(batch, 3)
 
 
 def test_normalisation_constants():
@@ -327,3 +384,36 @@ def test_loader_config_rejects_bad_values():
         LoaderConfig(chunk=0)
     with pytest.raises(ValueError, match="split"):
         LoaderConfig(split="test")
+    with pytest.raises(ValueError, match="LoaderConfig.prompt"):
+        LoaderConfig(prompt="verbose")
+
+
+def test_worded_prompts():
+    from vla_jax.data.prompts import worded_prompt
+
+    assert worded_prompt("tacit", "pick up the cube the person is pointing at", "pick", 1, "ep") == \
+        "pick up the cube the person is pointing at"
+    assert worded_prompt("explicit", "anything", "pick", 0, "ep") == "pick up the red cube"
+    assert worded_prompt("explicit", "anything", "pass", 1, "ep") == "pass the blue cube to the person"
+    with pytest.raises(ValueError, match="ep7: field 'target_cube': -1"):
+        worded_prompt("explicit", "", "pick", -1, "ep7")
+    with pytest.raises(ValueError, match="field 'task': 'stack'"):
+        worded_prompt("explicit", "", "stack", 0, "ep7")
+
+
+def test_explicit_prompts_name_each_episodes_cube(dataset):
+    path, _ = dataset
+    colours = {0: "red", 1: "blue"}
+    for split in ("train", "val"):
+        config = dataclasses.replace(SMALL, split=split, prompt="explicit")
+        episodes = read_episodes(path, split)
+        if any(e.target_cube < 0 for e in episodes):  # ep2's cube is unknown: no explicit wording
+            with pytest.raises(ValueError, match=r"trajectory ep2: field 'target_cube': -1"):
+                Loader(path, config)
+            continue
+        loader, tacit = Loader(path, config), Loader(path, dataclasses.replace(config, prompt="tacit"))
+        for i, episode in enumerate(episodes):
+            expected = {"pick": "pick up the {} cube", "pass": "pass the {} cube to the person"}[episode.task]
+            tokens = loader.transform.prompt(expected.format(colours[episode.target_cube]))["tokens"]
+            np.testing.assert_array_equal(loader.sample(i, 0)["tokens"], tokens)
+            np.testing.assert_array_equal(tacit.sample(i, 0)["tokens"], tacit.transform.prompt(episode.prompt)["tokens"])

@@ -100,18 +100,17 @@ def test_on_error_fail_exits_nonzero_and_leaves_output_untouched(raw_dir, tmp_pa
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("keep me")
-    assert pp.main(["--raw", str(bad), "--out", str(out), "--on-error", "fail"]) == 1
+    # Even when told to replace --out, a failed run replaces nothing.
+    assert pp.main(["--raw", str(bad), "--out", str(out), "--on-error", "fail", "--replace"]) == 1
     err = capsys.readouterr().err
     assert str(bad / "dup.h5") in err and "state/timestamps" in err and "duplicate" in err
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
-    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.tmp")]  # temporary folder removed
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]  # temporary folder removed
 
 
 def test_on_error_skip_keeps_good_files_and_reports_bad_ones(raw_dir, tmp_path):
     bad = bad_raw_folder(tmp_path, raw_dir)
     out = tmp_path / "out"
-    (out / "trajectories").mkdir(parents=True)
-    (out / "trajectories" / "older.h5").write_bytes(b"from an earlier run")
     assert pp.main(["--raw", str(bad), "--out", str(out), "--on-error", "skip"]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["trajectories"] == ["ep0", "ep1"]
@@ -119,7 +118,7 @@ def test_on_error_skip_keeps_good_files_and_reports_bad_ones(raw_dir, tmp_path):
     assert set(skipped) == {"dup.h5", "short.h5"}
     assert skipped["dup.h5"]["field"] == "state/timestamps"
     assert "expected at least 16" in skipped["short.h5"]["error"]
-    assert (out / "trajectories" / "older.h5").read_bytes() == b"from an earlier run"
+    assert sorted(p.name for p in (out / "trajectories").iterdir()) == ["ep0.h5", "ep1.h5"]
 
 
 def test_empty_input_folder(tmp_path, capsys):

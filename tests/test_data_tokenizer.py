@@ -24,9 +24,11 @@ def test_fixed_length_padding_and_mask():
 
 
 def test_load_tokenizer_default_and_missing_model(tmp_path):
-    assert isinstance(load_tokenizer(None), ByteTokenizer)
+    assert isinstance(load_tokenizer("bytes"), ByteTokenizer)
     with pytest.raises(FileNotFoundError, match="tokenizer.model"):
-        load_tokenizer(tmp_path)
+        load_tokenizer("openvla", tmp_path)
+    with pytest.raises(ValueError, match="data.processor.*'bytes', 'openvla'"):
+        load_tokenizer("gpt2", tmp_path)
 
 
 def test_sentencepiece_from_a_checkpoint_folder(tmp_path):
@@ -36,8 +38,8 @@ def test_sentencepiece_from_a_checkpoint_folder(tmp_path):
               "hand the cube over", "take the cube from the hand"] * 20
     sentencepiece.SentencePieceTrainer.train(sentence_iterator=iter(corpus), model_prefix=str(tmp_path / "tokenizer"),
                                              vocab_size=40, model_type="bpe", bos_id=1, eos_id=2, unk_id=0, pad_id=-1)
-    tok = load_tokenizer(tmp_path)
-    assert isinstance(tok, SentencePieceTokenizer) and tok.vocab_size == 40
+    tok = SentencePieceTokenizer(tmp_path / "tokenizer.model")
+    assert tok.vocab_size == 40
     ids = tok.encode("pick up the red cube")
     reference = sentencepiece.SentencePieceProcessor(model_file=str(tmp_path / "tokenizer.model"))
     assert ids == [1] + reference.encode("pick up the red cube")  # BOS first, as LLaMA

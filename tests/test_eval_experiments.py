@@ -8,7 +8,7 @@ import pytest
 
 from experiments.run import main
 from tests.experiment_fixtures import tiny_data_root
-from vla_jax.eval.results import FAILURE_NAMES
+from vla_jax.eval.results import FAILURE_NAMES, OUTCOMES_FILE, read_outcomes
 
 pytestmark = pytest.mark.slow  # ~4 min on 2 shared cores: a tiny training run, then rollouts per collaborator
 
@@ -37,13 +37,16 @@ def test_ablation_run_writes_closed_loop_columns_beside_baselines(data_root, tmp
     assert set(baselines["scripted"]) == expected and "compact_l1" in baselines["mean action"]
     rows = list(csv.DictReader(open(exp_dir / "results.csv")))
     assert any("closed_loop/pick/B/success_rate" in key for key in rows[0])
+    # Every episode's outcome beside the metrics, in the rows the paired tests pair on.
+    outcomes = read_outcomes(exp_dir / "full" / "seed_0" / "evaluation" / OUTCOMES_FILE)["pick"]
+    assert outcomes.collaborator.tolist() == ["A", "A", "B", "B"] and not outcomes.success.any()
 
 
 def test_command_line_evaluates_a_run_directory(data_root, tmp_path):
     from vla_jax.eval.__main__ import main as evaluate_main
 
-    assert main(["--exp", "ablation_film", "--size", "tiny", "--workdir", str(tmp_path), "--set", f"data.root={data_root}"]) == 0
-    run = tmp_path / "ablation_film" / "full" / "seed_0"
+    assert main(["--exp", "ablation_aux", "--size", "tiny", "--workdir", str(tmp_path), "--set", f"data.root={data_root}"]) == 0
+    run = tmp_path / "ablation_aux" / "full" / "seed_0"
     out = tmp_path / "cli"
     assert evaluate_main(["--checkpoint", str(run), "--out", str(out), "--set", "n_worlds=2", "--set", "rollout.max_steps=2",
                           "--set", "rollout.videos=1"]) == 0

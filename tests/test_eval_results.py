@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from vla_jax.eval.results import Z_95, Outcomes, flat_metrics, format_table, summaries, summarize, wilson_interval
+from vla_jax.eval.results import (
+    Z_95, Outcomes, flat_metrics, format_table, read_outcomes, summaries, summarize, wilson_interval, write_outcomes,
+)
 from vla_jax.sim.tasks import DROPPED, NEVER_GRASPED, TIMED_OUT, WRONG_CUBE
 
 
@@ -70,3 +72,22 @@ def test_outcomes_reject_inconsistent_episodes():
         Outcomes(np.array([True]), np.array([DROPPED]), np.array([1.0]), np.array(["A"]))
     with pytest.raises(ValueError, match="end_time"):
         Outcomes(np.array([True]), np.array([0]), np.array([1.0, 2.0]), np.array(["A"]))
+
+
+def test_outcomes_round_trip_through_their_csv(tmp_path):
+    pick = Outcomes(np.array([True, False, False, True]), np.array([0, WRONG_CUBE, TIMED_OUT, 0]),
+                    np.array([3.25, 1.0 / 3.0, 9.0, 4.5]), np.array(["A", "A", "B", "B"]))
+    passing = Outcomes(np.array([False]), np.array([DROPPED]), np.array([2.0]), np.array(["C"]))
+    path = tmp_path / "outcomes.csv"
+    write_outcomes(path, {"pick": pick, "pass": passing})
+    back = read_outcomes(path)
+    assert list(back) == ["pick", "pass"]
+    for original, read in ((pick, back["pick"]), (passing, back["pass"])):
+        for field in ("success", "failure", "end_time", "collaborator"):
+            np.testing.assert_array_equal(getattr(read, field), getattr(original, field))
+    lines = path.read_text().splitlines()
+    assert lines[0] == "task,collaborator,world,success,failure,end_time_s"
+    assert [line.split(",")[2] for line in lines[1:]] == ["0", "1", "0", "1", "0"]  # index among its collaborator's worlds
+    path.write_text(lines[0] + "\npick,A,0,yes,none,1.0\n")
+    with pytest.raises(ValueError, match="line 2: expected success 0/1"):
+        read_outcomes(path)

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from vla_jax.control.chunking import ChunkingConfig
-from vla_jax.eval.policies import HoldStillPolicy, ScriptedPolicy, TrainedPolicy
 from vla_jax.eval.config import RolloutConfig
+from vla_jax.eval.policies import HoldStillPolicy, ScriptedPolicy, TrainedPolicy
 from vla_jax.eval.rollout import evaluate
-from vla_jax.serve.protocol import PolicySpec
+from vla_jax.inference.policy import PolicySpec
 from vla_jax.sim.tasks import FAILURES, NEVER_GRASPED
 
 TASK, WORLDS = "pick", 8

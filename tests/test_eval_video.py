@@ -1,9 +1,11 @@
-"""Episode videos: the 2 x 2 tiling of the four views and an mp4 that OpenCV reads back."""
+"""Episode videos: the 2 x 2 tiling of the four views and an H.264 mp4 that PyAV and OpenCV read back."""
 
+import av
 import cv2
 import numpy as np
 import pytest
 
+from vla_jax.data.mp4 import Mp4Writer, read_frames
 from vla_jax.eval.video import CAPTION_PX, tile_views, write_mp4
 
 
@@ -25,20 +27,36 @@ def test_views_are_tiled_in_camera_order():
         tile_views(_views()[:3])
 
 
-def test_mp4_round_trip(tmp_path):
+def test_mp4_is_h264_and_round_trips(tmp_path):
     frames = [tile_views(_views() // (1 + i)) for i in range(6)]
     path = write_mp4(tmp_path / "videos" / "episode.mp4", frames, fps=10.0)
-    capture = cv2.VideoCapture(path)
-    read = []
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        read.append(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB))
-    capture.release()
-    assert len(read) == 6 and read[0].shape == frames[0].shape
+    with av.open(path) as container:  # what a browser needs: H.264 in yuv420p, in an mp4 container
+        stream = container.streams.video[0]
+        assert (stream.codec_context.name, stream.codec_context.pix_fmt) == ("h264", "yuv420p")
+        assert "mp4" in container.format.name and stream.frames == 6
+    read = list(read_frames(path))
+    np.testing.assert_allclose([t for t, _ in read], np.arange(6) / 10.0, atol=1e-9)  # frame k at k / fps
     # lossy codec: flat colour tiles come back within a few grey levels
-    for original, decoded in zip(frames, read):
+    for original, (_, decoded) in zip(frames, read):
+        assert decoded.shape == original.shape
         assert np.abs(decoded[5:30, 5:35].astype(int) - original[5:30, 5:35]).mean() < 8
+    # OpenCV's bundled FFmpeg decodes the same file
+    capture = cv2.VideoCapture(path)
+    ok, frame = capture.read()
+    capture.release()
+    assert ok and np.abs(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB).astype(int) - read[0][1]).max() <= 2
     with pytest.raises(ValueError, match="no frames"):
         write_mp4(tmp_path / "empty.mp4", [], fps=10.0)
+
+
+def test_mp4_writer_names_a_bad_frame(tmp_path):
+    with pytest.raises(ValueError, match=r"frame size.*33x32.*even"):
+        Mp4Writer(tmp_path / "odd.mp4", 10, width=33, height=32)
+    with Mp4Writer(tmp_path / "a.mp4", 10, width=32, height=32) as video:
+        video.write(np.zeros((32, 32, 3), np.uint8))
+        with pytest.raises(ValueError, match=r"uint8 \[32, 32, 3\]"):
+            video.write(np.zeros((32, 30, 3), np.uint8))
+    assert [t for t, _ in read_frames(tmp_path / "a.mp4")] == [0.0]  # the good frame was kept
+    (tmp_path / "junk.mp4").write_bytes(b"not a video")
+    with pytest.raises(ValueError, match="junk.mp4.*not a readable video"):
+        list(read_frames(tmp_path / "junk.mp4"))

@@ -6,6 +6,7 @@ appears in several) are compiled once through JAX's persistent compilation cache
 """
 
 import csv
+import functools
 import json
 import os
 import pathlib
@@ -20,7 +21,11 @@ from configs.sizes import SIZES
 from experiments.registry import EXPERIMENTS
 from experiments.run import main
 from tests.experiment_fixtures import tiny_data_root
+from vla_jax.config.overrides import ConfigError, to_dict
+from vla_jax.experiment.config import DataConfig
+from vla_jax.experiment.datasets import training_dataset
 from vla_jax.experiment.runner import Launch, plan
+from vla_jax.experiment.spec import resolve_run_config
 from vla_jax.train.logging import read_metrics
 
 
@@ -65,20 +70,61 @@ def test_the_readme_lists_every_experiment():
     assert set(EXPERIMENTS) - names == set(), "README.md's experiment table misses these"
 
 
-def test_arms_change_what_they_say():
-    configs = {label: cfg for label, cfg in plan(EXPERIMENTS.get("ablation_all"), ARMS, SIZES, Launch(size="tiny"))}
-    full = configs["full"]
-    assert (full.actions.kind, full.loss.action, full.model.film, full.loss.aux_weight > 0) == ("compact", "l1", False, True)
-    assert configs["+film"].model.film and configs["-aux"].loss.aux_weight == 0
-    assert configs["-postproc"].actions.kind == "identity" and configs["-postproc"].model.action_dim == 23
-    assert configs["+directional"].loss.action == "directional"
-    assert configs["+directional_literal"].loss.action == "directional_literal"
+# What each arm's name says it changes from `full`, as resolved config keys. Derived keys count:
+# `-postproc`'s raw actions make the model's action dimension 23.
+ARM_CHANGES = {
+    "full": {},
+    "+film": {"model.film": True},
+    "-aux": {"loss.aux_weight": 0.0},
+    "-postproc": {"actions.kind": "identity", "model.action_dim": 23},
+    "+directional": {"loss.action": "l1+directional"},
+    "+directional_literal": {"loss.action": "l1+directional_literal"},
+    "+explicit_prompt": {"data.prompt": "explicit"},
+    "+explicit_prompt+film": {"data.prompt": "explicit", "model.film": True},
+    "train_A": {"data.heldout_collaborators": ["B", "C"]},
+    "train_AB": {"data.collaborators": ["A", "B"], "data.heldout_collaborators": ["C"]},
+}
+
+
+def _flat(config) -> dict:
+    def walk(node, prefix):
+        for key, value in node.items():
+            if isinstance(value, dict):
+                yield from walk(value, f"{prefix}{key}.")
+            else:
+                yield f"{prefix}{key}", value
+    return dict(walk(to_dict(config), ""))
+
+
+@pytest.mark.parametrize("arm", ARMS.names())
+def test_each_arm_differs_from_full_only_in_what_its_name_says(arm):
+    experiments = [name for name in EXPERIMENTS if arm in EXPERIMENTS.get(name).arms]
+    assert experiments, f"arm {arm!r} is in no experiment"
+    for name in experiments:
+        experiment = EXPERIMENTS.get(name)
+        for size in SIZES:
+            resolve = functools.partial(resolve_run_config, experiment, size=SIZES.get(size), seed=0)
+            full, this = _flat(resolve(ARMS.get("full"))), _flat(resolve(ARMS.get(arm)))
+            changed = {key: this[key] for key in full if key != "arm" and this[key] != full[key]}
+            assert changed == ARM_CHANGES[arm], (name, size)
+            assert (full["actions.kind"], full["loss.action"], full["model.film"], full["loss.aux_weight"],
+                    full["data.prompt"]) == ("compact", "l1", False, 1.0, "tacit"), (name, size)
+
+
+def test_the_paper_experiment_has_the_papers_hyperparameters():
     paper = plan(EXPERIMENTS.get("paper"), ARMS, SIZES, Launch())[0][1]
     assert (paper.train.batch_size, paper.train.epochs, paper.model.lora.rank, paper.model.chunk,
             paper.model.proprio_history, paper.model.head_hidden, paper.train.optimizer.lr) == (24, 20, 32, 16, 2, 1024, 3e-4)
     # The measured GPU choices: scanned + rematerialised LLM, cuDNN attention there, XLA's in the ViTs.
     assert (paper.model.llm.scan_layers, paper.model.llm.remat_policy, paper.model.llm.attention,
             paper.model.siglip.attention, paper.model.dino.attention) == (True, "nothing_saveable", "cudnn", "xla", "xla")
+
+
+def test_prompts_vary_where_film_is_tested():
+    configs = plan(EXPERIMENTS.get("tacit_vs_explicit"), ARMS, SIZES, Launch(size="tiny"))
+    assert {config.data.task for _, config in configs} == {"pick+pass"}
+    assert {(config.model.film, config.data.prompt) for _, config in configs} == {
+        (False, "tacit"), (True, "tacit"), (False, "explicit"), (True, "explicit")}
 
 
 @pytest.mark.parametrize("name", EXPERIMENTS.names())
@@ -108,6 +154,16 @@ def test_every_experiment_runs_two_steps_at_tiny(name, data_root, workdir):
         assert (exp_dir / "figures" / "trainer_overfitting.png").exists()
 
 
+def test_data_dataset_names_the_folder_to_train_on(tmp_path):
+    """`data.dataset` (a built or LeRobot-imported dataset folder) replaces the simulator's cache;
+    a folder without stats.json is a config error naming the key."""
+    (tmp_path / "imported").mkdir()
+    (tmp_path / "imported" / "stats.json").write_text("{}")
+    assert training_dataset(DataConfig(dataset=str(tmp_path / "imported"))) == tmp_path / "imported"
+    with pytest.raises(ConfigError, match="field 'data.dataset': no stats.json"):
+        training_dataset(DataConfig(dataset=str(tmp_path / "nothing")))
+
+
 def test_rerun_skips_finished_runs_and_seeds_and_sweeps(data_root, workdir, capsys):
     assert _run("ablation_film", data_root, workdir) == 0
     assert capsys.readouterr().out.count("done already, skipped") == 2
@@ -118,21 +174,82 @@ def test_rerun_skips_finished_runs_and_seeds_and_sweeps(data_root, workdir, caps
     assert lines[0].startswith("full@train.optimizer.lr=1e-3,data.history=1 seed 0")
 
 
+def test_list_keys_prints_each_key_with_its_type_and_the_resolved_value(capsys):
+    from configs.arms import ARMS
+    from configs.sizes import SIZES
+    from vla_jax.config.overrides import describe_keys
+    from vla_jax.experiment.runner import Launch, plan
+
+    argv = ["--exp", "ablation_film", "--size", "tiny", "--set", "train.steps=7"]
+    assert main([*argv, "--list-keys"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == "full seed 0 at size tiny:"
+    rows = {line.split()[0]: line.split() for line in lines[1:] if not line.startswith("[")}
+    (_, config), *_ = plan(EXPERIMENTS.get("ablation_film"), ARMS, SIZES, Launch(size="tiny", overrides={"train.steps": "7"}))
+    assert list(rows) == [key for key, _, _ in describe_keys(config)]
+    assert rows["train.steps"] == ["train.steps", "int", "7"]
+    assert rows["loss.action"] == ["loss.action", "Literal['l1',", "'l1+directional',", "'l1+directional_literal']", "l1"]
+    assert {"[data]", "[model]", "[train]", "[eval]"} <= set(lines)
+    assert main(["--list-keys"]) == 0  # without --exp: the defaults
+    assert "  train.steps " in capsys.readouterr().out
+    for name in EXPERIMENTS:  # an analysis without training runs lists the config it reads
+        assert main(["--list-keys", "--exp", name, "--size", "tiny"]) == 0
+        assert capsys.readouterr().out.splitlines()[2].split() == ["experiment", "str", name]
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    assert done.value.code == 0
+    assert "Config sections: data, actions, loss, model, train, eval (--list-keys for their keys)." in capsys.readouterr().out
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--exp", "ablaton_film"], "unknown experiment 'ablaton_film'; did you mean 'ablation_film'"),
     (["--exp", "ablation_film", "--set", "train.stpes=3"], "unknown config key 'train.stpes'.*did you mean 'train.steps'"),
     (["--exp", "ablation_film", "--set", "train.steps=three"], "'train.steps': 'three' is not a valid int"),
     (["--exp", "ablation_film", "--set", "loss.action=cosine"], "'loss.action': 'cosine' is not a valid Literal"),
     (["--exp", "ablation_film", "--set", "model.chunk=8"], "model.chunk' follows data.chunk"),
-    (["--exp", "ablation_film", "--set", "actions.kind=identity", "--set", "loss.action=directional"],
+    (["--exp", "ablation_film", "--set", "actions.kind=identity", "--set", "loss.action=l1+directional"],
      "needs actions.kind='compact'"),
     (["--exp", "ablation_film", "--sweep", "train.steps=1,x"], "'train.steps': 'x' is not a valid int"),
+    # Issue 38, case 5: every value checked when the config is built, one line naming key, value, range.
+    (["--exp", "ablation_film", "--set", "train.keep_checkpoints=0"], r"'train.keep_checkpoints': '0' is not allowed.*integer >= 1"),
+    (["--exp", "ablation_film", "--set", "train.log_every=0"], r"'train.log_every': '0' is not allowed.*integer >= 1"),
+    (["--exp", "ablation_film", "--set", "train.steps=0"], r"'train.steps': '0' is not allowed.*integer >= 1"),
+    (["--exp", "ablation_film", "--set", "train.batch_size=0"], r"'train.batch_size': '0' is not allowed"),
+    (["--exp", "ablation_film", "--size", "tiny", "--set", "train.accum_steps=3"],
+     r"'train.batch_size': 4 is not allowed \(expected a multiple of train.accum_steps=3\)"),
+    (["--exp", "ablation_film", "--set", "train.optimizer.lr=-1e-3"], r"'train.optimizer.lr': '-1e-3' is not allowed.*finite number > 0"),
+    (["--exp", "ablation_film", "--set", "train.optimizer.lr=nan"], r"'train.optimizer.lr': 'nan' is not allowed"),
+    (["--exp", "ablation_film", "--set", "train.optimizer.lr=inf"], r"'train.optimizer.lr': 'inf' is not allowed"),
+    (["--exp", "ablation_film", "--set", "train.optimizer.b1=1.5"], r"'train.optimizer.b1': '1.5' is not allowed.*\[0, 1\)"),
+    (["--exp", "ablation_film", "--set", "train.optimizer.warmup_steps=-5"], r"'train.optimizer.warmup_steps': '-5' is not allowed"),
+    (["--exp", "ablation_film", "--set", "actions.n_components=0"], r"'actions.n_components': '0' is not allowed.*\[1, 16\]"),
+    (["--exp", "ablation_film", "--set", "actions.n_components=17"], r"'actions.n_components': '17' is not allowed"),
+    (["--exp", "ablation_film", "--set", "data.val_fraction=1.5"], r"'data.val_fraction': '1.5' is not allowed.*\(0, 1\)"),
+    (["--exp", "ablation_film", "--set", "data.episodes=0"], r"'data.episodes': '0' is not allowed"),
+    (["--exp", "ablation_film", "--set", "data.cameras=side"], r"'data.cameras': 'side' is not allowed.*names from"),
+    (["--exp", "ablation_film", "--set", "data.cameras=[front,top"], r"'data.cameras': '\[front,top' is not a valid tuple"),
+    (["--exp", "ablation_film", "--sweep", "data.cameras=[front,top"], r"sweep 'data.cameras': unbalanced brackets"),
+    (["--exp", "ablation_film", "--sweep", "train.steps=1,2", "train.steps=3"], r"'train.steps' is given twice"),
+    (["--exp", "ablation_film", "--sweep", "train.steps=1,2", "--set", "train.steps=3"], r"'train.steps' is given by both"),
+    (["--exp", "ablation_film", "--seeds", "0"], r"--seeds: 0 is not allowed \(expected an integer >= 1\)"),
 ])
 def test_bad_input_is_a_clear_message(argv, message, capsys):
     assert main([*argv, "--dry-run"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ")
+    assert err.startswith("error: ") and err.count("\n") == 1, err  # one line, no traceback
     assert re.search(message, err), err
+
+
+@pytest.mark.parametrize("flag", ["--workdir", "data.root"])
+def test_an_unwritable_folder_is_a_clear_message(flag, tmp_path, capsys):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    where = ["--workdir", str(blocker / "runs")] if flag == "--workdir" else [
+        "--workdir", str(tmp_path / "runs"), "--set", f"data.root={blocker / 'data'}"]
+    assert main(["--exp", "ablation_film", "--size", "tiny", *where]) in (1, 2)
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1, err
+    assert str(blocker) in err and "Not a directory" in err, err
 
 
 @pytest.mark.parametrize("notebook, experiment", [
@@ -146,11 +263,13 @@ def test_notebooks_execute_headlessly(notebook, experiment, data_root, workdir, 
 
     assert _run(experiment, data_root, workdir) == 0  # finished runs are skipped
     from tests.experiment_fixtures import TINY
-    from vla_jax.experiment.datasets import dataset_name
+    from vla_jax.experiment.config import DataConfig
+    from vla_jax.experiment.datasets import build_name, dataset_name
     monkeypatch.setenv("VLA_RUNS", str(workdir))
     monkeypatch.setenv("VLA_EXPERIMENT", experiment)
     monkeypatch.setenv("VLA_DATASET", str(data_root / dataset_name(
-        "pick", ("A",), TINY["data.episodes"], 0, TINY["data.sim_image_size"]) / "dataset"))
+        "pick", ("A",), TINY["data.episodes"], 0, TINY["data.sim_image_size"])
+        / build_name(DataConfig.val_fraction, TINY["data.chunk"])))
     monkeypatch.setenv("VLA_FIGURES", str(tmp_path))
     folder = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments", "notebooks")
     nb = nbformat.read(os.path.join(folder, f"{notebook}.ipynb"), as_version=4)
@@ -159,3 +278,13 @@ def test_notebooks_execute_headlessly(notebook, experiment, data_root, workdir, 
     images = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])
               if "image/png" in o.get("data", {})]
     assert images, "the notebook drew no figure"
+
+
+def test_data_image_size_sets_both_towers_and_dart_noise_names_the_dataset():
+    from vla_jax.experiment.datasets import dataset_name
+
+    (_, config), = plan(EXPERIMENTS.get("recipe"), ARMS, SIZES, Launch(overrides={"data.image_size": "64"}))
+    assert config.size == "study" and config.model.siglip.image_size == config.model.dino.image_size == 64
+    assert config.model.siglip.num_patches == (64 // config.model.siglip.patch) ** 2
+    clean, dart = dataset_name("pick", ("A",), 80, 0, 64), dataset_name("pick", ("A",), 80, 0, 64, dart_noise=0.01)
+    assert dart == clean + "-dart0.01"

@@ -27,7 +27,7 @@ def test_tiny_forward_matches_hand_count():
     dino = (2 * 4 * 192 * 32 + 2 * 9 * 32 * 96 + 2 * (2 * 9 * 16 * 9) * 2 + 2 * 9 * 32 * 32
             + 2 * (2 * 1 * 64 * 32) + 2 * (2 * 9 * 32 * 64))
     projector = 2 * 4 * 64 * 256 + 2 * 4 * 256 * 64 + 2 * 4 * 64 * 64  # 64 -> 256 -> 64 -> 64
-    proprio = 2 * 50 * 64 + 2 * 64 * 64  # history 2 x 25 features (vla_jax.models.proprio)
+    proprio = 2 * 50 * 64 + 2 * 64 * 64  # history 2 x 25 features (vla_jax.actions.proprio)
     t = 1 + 4 + 1 + 4 + 40  # BOS, patches, proprio, prompt, K*A action tokens
     layer = (2 * t * 64 * 64 * 2          # q, o
              + 2 * t * 64 * 32 * 2        # k, v

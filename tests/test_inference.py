@@ -1,4 +1,4 @@
-"""The fast inference path (`vla_jax.models.inference`) against the model it speeds up."""
+"""The fast inference path (`vla_jax.inference.predict`) against the model it speeds up."""
 
 import dataclasses
 
@@ -11,7 +11,8 @@ from configs.sizes import SIZES
 from experiments.registry import EXPERIMENTS
 from vla_jax.data import transforms
 from vla_jax.experiment.runner import Launch, plan
-from vla_jax.models import inference, llama, vla
+from vla_jax.inference import predict as inference
+from vla_jax.models import llama, vla
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.sizes import get_config
 
@@ -31,7 +32,7 @@ def test_predict_equals_the_model_on_host_preprocessed_inputs():
     host = [transforms.SIGLIP_NORMALIZE(observation["images"]), transforms.DINO_NORMALIZE(observation["images"])]
     batch = {"pixels_siglip": host[0], "pixels_dino": host[1],
              "tokens": observation["tokens"], "token_mask": observation["token_mask"],
-             "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
+             "proprio": observation["proprio"]}
     outputs, _ = jax.jit(lambda p, b: vla.apply(p, b, config, train=False, hand_head=False))(params, batch)
     reference = np.asarray(codec.decode(outputs["actions"], observation["proprio"][:, -1]))
     assert fast.shape == (1, config.chunk, 23)
@@ -108,7 +109,7 @@ def test_a_model_without_film_serves_without_the_condition_program():
     batch = {"pixels_siglip": transforms.SIGLIP_NORMALIZE(observation["images"]),
              "pixels_dino": transforms.DINO_NORMALIZE(observation["images"]),
              "tokens": observation["tokens"], "token_mask": observation["token_mask"],
-             "proprio": observation["proprio"], "proprio_pad": np.zeros((1, 2), bool)}
+             "proprio": observation["proprio"]}
     outputs, _ = vla.apply(params, batch, config, train=False, hand_head=False)
     reference = codec.decode(outputs["actions"], observation["proprio"][:, -1])
     np.testing.assert_allclose(np.asarray(inference.Predict(config, codec)(served, observation)), np.asarray(reference),

@@ -1,4 +1,5 @@
-"""Metrics: raw-space errors after decoding, compact-space errors, and the codec-level wrapper."""
+"""Metrics: raw-space errors after decoding, compact-space errors, the codec-level wrapper, and the
+hand head's readings."""
 
 import jax
 import jax.numpy as jnp
@@ -6,7 +7,7 @@ import numpy as np
 
 from tests.action_fixtures import STATS, jit_encode, random_raw
 from vla_jax.actions.codec import ActionCodec
-from vla_jax.metrics import action_metrics, compact_errors, raw_action_errors
+from vla_jax.eval.metrics import action_metrics, compact_errors, hand_head_sums, raw_action_errors, ratios
 
 C45 = np.cos(np.pi / 4)
 
@@ -50,3 +51,25 @@ def test_action_metrics_of_a_perfect_prediction_show_only_the_pca_truncation():
     truncation = np.abs((joints - mean) @ components.T @ components + mean - joints).mean()
     assert truncation > 0.1  # random joints lie far off the 4-D subspace
     np.testing.assert_allclose(metrics["joints_rad"], truncation, rtol=1e-4)
+
+
+def test_hand_head_readings_in_pixels_per_camera_and_target_accuracy():
+    true = np.full((3, 2, 21, 2), 0.5, np.float32)
+    pred = np.array(true)
+    pred[0, 0, :, 0] += 3 / 64  # row 0, camera "front": every keypoint 3 px right on a 64 px image
+    pred[0, 1, :, :] += np.array([3, 4]) / 64  # row 0, camera "top": 5 px
+    pred[1, 0, :10, 1] += 21 / 64  # row 1, "front": 10 of 21 keypoints 21 px down, mean 10 px
+    visible = np.array([[True, True], [True, False], [False, True]])
+    logits = np.array([[2.0, 0.0], [0.0, 1.0], [0.0, 1.0]], np.float32)
+    target = np.array([0, 0, -1])  # right, wrong, unknown
+    weight = np.array([1.0, 1.0, 0.0])  # row 2 is evaluation filler
+    sums = hand_head_sums(jnp.asarray(pred), jnp.asarray(true), jnp.asarray(visible), jnp.asarray(logits),
+                          jnp.asarray(target), ("front", "top"), 64, jnp.asarray(weight))
+    values = {k: float(v) for k, v in ratios(sums).items()}
+    np.testing.assert_allclose([values["keypoint_error_px_front"], values["keypoint_error_px_top"],
+                                values["keypoint_error_px"], values["target_accuracy"]],
+                               [(3 + 10) / 2, 5.0, (3 + 5 + 10) / 3, 0.5], rtol=1e-5)
+    assert [float(c) for _, c in (sums["keypoint_error_px_front"], sums["keypoint_error_px_top"])] == [2.0, 1.0]
+    nothing = ratios(hand_head_sums(jnp.asarray(pred), jnp.asarray(true), jnp.zeros((3, 2), bool), jnp.asarray(logits),
+                                    jnp.full(3, -1), ("front", "top"), 64))
+    assert all(np.isnan(float(v)) for v in nothing.values())  # not measured, rather than a perfect 0

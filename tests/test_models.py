@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from flax import traverse_util
 
-from vla_jax.models import activations, film, llama, lora, proprio, sizes, vit, vla
+from vla_jax.actions import proprio
+from vla_jax.config.overrides import ConfigError
+from vla_jax.models import activations, film, llama, lora, sizes, vit, vla
 from vla_jax.models.llama import Llama
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.trainable import cast_params, split_trainable, trainable_mask
@@ -296,7 +298,7 @@ def test_proprio_bounds_map_q01_q99_to_minus_one_one():
 
 
 def test_unknown_size_names_the_closest():
-    with pytest.raises(KeyError, match="small"):
+    with pytest.raises(ConfigError, match="unknown model size 'smal'; did you mean 'small'"):
         sizes.get_config("smal")
 
 

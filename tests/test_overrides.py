@@ -6,10 +6,11 @@ from typing import Literal
 import pytest
 
 from vla_jax.config.overrides import (
-    ConfigError, apply_overrides, expand_sweep, from_dict, get_path, parse_assignments, to_dict,
+    ConfigError, apply_overrides, describe_keys, expand_sweep, cli_value, from_dict, get_path, key_table,
+    parse_assignments, to_dict,
 )
+from vla_jax.actions.proprio import ProprioNorm
 from vla_jax.config.registry import Registry
-from vla_jax.models.proprio import ProprioNorm
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,6 +91,20 @@ def test_dict_round_trip_and_get_path():
     partial = {k: v for k, v in to_dict(ProprioNorm.from_stats(STATS)).items() if k != "step_std"}
     with pytest.raises(ConfigError, match="norm: field 'step_std' missing"):
         from_dict(ProprioNorm, partial, "norm")
+
+
+def test_described_keys_name_every_leaf_with_its_type_and_read_back_through_set():
+    cfg = apply_overrides(Cfg(), {"cameras": "a,b", "optim.clip": "none", "film": "true"})
+    assert list(describe_keys(cfg)) == [
+        ("steps", "int", 10), ("film", "bool", True), ("cameras", "tuple[str, ...]", ("a", "b")),
+        ("optim.lr", "float", 3e-4), ("optim.clip", "float | None", None),
+        ("optim.schedule", "Literal['constant', 'cosine']", "constant"),
+    ]
+    # the printed values, given back to --set on the defaults, reproduce the config exactly
+    assert apply_overrides(Cfg(), {key: cli_value(value) for key, _, value in describe_keys(cfg)}) == cfg
+    table = key_table(cfg).splitlines()
+    assert table[0] == "[run]" and table[4] == "[optim]"
+    assert table[2].split() == ["film", "bool", "true"] and table[6].split() == ["optim.clip", "float", "|", "None", "none"]
 
 
 def test_registry_closest_match_and_uniqueness():

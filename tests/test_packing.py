@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vla_jax.models.packing import PackedTree, pack
+from vla_jax.inference.packing import PackedTree, pack
 
 
 def _tree():

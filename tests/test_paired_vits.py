@@ -1,4 +1,4 @@
-"""The paired serving layout of the two ViTs (vla_jax.models.paired_vits) computes what they compute apart."""
+"""The paired serving layout of the two ViTs (vla_jax.inference.paired_vits) computes what they compute apart."""
 
 import dataclasses
 
@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from vla_jax.inference.paired_vits import TOWERS, Pairing, can_pair, pair_vit_params, paired_features
 from vla_jax.models.film import FUSED_FILM, FusedFiLM
 from vla_jax.models.lora import LoRAConfig
-from vla_jax.models.paired_vits import TOWERS, Pairing, can_pair, pair_vit_params, paired_features
 from vla_jax.models.vit import ViT, ViTConfig
 
 NO_LORA = LoRAConfig(rank=0)
@@ -73,7 +73,8 @@ def test_pairing_shapes_and_refusals():
 def test_the_paper_size_vits_pair_at_siglips_shapes():
     """Abstractly at the `paper` size: DINOv2 padded to SigLIP's width, heads and MLP, 23 shared
     blocks and SigLIP's last 3 alone, features of each ViT's own shape."""
-    from vla_jax.models import inference, sizes
+    from vla_jax.inference import predict as inference
+    from vla_jax.models import sizes
 
     paper = sizes.get_config("paper")
     serving = inference.inference_config(paper)

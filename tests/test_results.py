@@ -130,3 +130,14 @@ def test_directions_of_closed_loop_columns_and_what_is_compared_with_the_baselin
                  "scripted": {"closed_loop/pick/all/dropped_rate": 0.25}}
     lines = results._baseline_comparison(summaries, baselines, list(summaries["full"]))
     assert lines[-3:] == ["| run | rotation_rad |", "|---|---|", "| full | 50 % |"]  # 0.5 / min(2, 1)
+
+
+def test_the_overfitting_report_says_how_held_out_collaborators_differ():
+    from vla_jax.experiment.reports import collaborator_differences
+
+    b = collaborator_differences(("A",), "B")
+    assert b.startswith("Collaborator B differs from A by construction in: hand_scale 0.86 (trained: 1.0);")
+    assert "point_style hand (trained: index)" in b and "approach_side -1.0 (trained: 1.0)" in b
+    c = collaborator_differences(("A", "B"), "C")
+    # C points with the index finger as A does: that is no difference from the trained pair.
+    assert "point_style" not in c and "approach_side 0.0 (trained: 1.0, -1.0)" in c

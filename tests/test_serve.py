@@ -1,11 +1,15 @@
 """The policy server on loopback: protocol round trips, bad input, disconnects and load.
 
 A small deterministic numpy policy stands in for the model, so every reply can be checked
-against the value computed here. Every socket is on 127.0.0.1 with short timeouts.
+against the value computed here. Every socket is on 127.0.0.1 with short timeouts. Every bad
+request is sent in both array encodings the server reads: openpi's msgpack_numpy maps (bytes
+keys, `dtype.str`) and the same maps with str keys and dtype names.
 """
 
+import json
 import threading
 import time
+import urllib.request
 
 import msgpack
 import numpy as np
@@ -16,48 +20,8 @@ from vla_jax.control import planner
 from vla_jax.control.chunking import ChunkingConfig
 from vla_jax.serve import protocol
 from vla_jax.serve.client import PolicyClient, RobotInterface, ServerError
-from vla_jax.serve.policy import run_policy
 from vla_jax.serve.server import PolicyServer, ServerLimits, ServerThread
-
-CAMERAS = ("hand_left", "hand_right", "front", "top")
-R, H, K, A = 8, 2, 4, 23
-
-
-class EchoPolicy:
-    """actions[w, k] = proprio[w, -1] + (k + 1) * mean(front image) / 255 + 0.001 * len(prompt).
-
-    Prompt "raise" makes the model raise; "sleep:S" makes it take S seconds; "untokenizable" is
-    rejected by preprocessing as invalid input.
-    """
-
-    spec = protocol.PolicySpec(
-        cameras=CAMERAS, image_size=R, proprio_history=H, action_chunk=K, action_dim=A,
-        prompts=(planner.PICK_PROMPT, planner.PASS_PROMPT), model_size="echo", n_params=0,
-    )
-
-    def preprocess(self, observations):
-        if "untokenizable" in observations["prompt"]:
-            raise protocol.ProtocolError(protocol.ERROR_BAD_OBSERVATION, "prompt has 99 tokens; the model takes at most 32")
-        brightness = observations["images"]["front"].reshape(len(observations["prompt"]), -1).mean(-1) / 255.0
-        return observations["proprio"][:, -1], brightness, observations["prompt"]
-
-    def model(self, inputs):
-        last, brightness, prompts = inputs
-        for prompt in prompts:
-            if prompt == "raise":
-                raise ValueError("the model refuses this prompt")
-            if prompt.startswith("sleep:"):
-                time.sleep(float(prompt.split(":")[1]))
-        steps = np.arange(1, K + 1)[None, :, None]
-        lengths = np.array([len(p) for p in prompts])[:, None, None]
-        return last[:, None, :] + steps * brightness[:, None, None] + 0.001 * lengths
-
-    def decode(self, outputs, observations):
-        return outputs.astype(np.float32)
-
-
-LIMITS = ServerLimits(max_message_bytes=2**20, max_prompt_chars=64, max_clients=4, max_worlds=3,
-                      idle_timeout_s=5.0, inference_timeout_s=1.0, open_timeout_s=2.0)
+from tests.serve_fixtures import CAMERAS, LIMITS, A, EchoPolicy, H, K, R, expected_actions, observation
 
 
 @pytest.fixture(scope="module")
@@ -66,38 +30,56 @@ def server():
         yield running
 
 
-def observation(n_worlds=1, seed=0, prompt=planner.PICK_PROMPT, size=R):
-    rng = np.random.default_rng(seed)
-    images = {c: rng.integers(0, 256, (n_worlds, size, size + 1, 3), dtype=np.uint8) for c in CAMERAS}
-    proprio = rng.normal(size=(n_worlds, H, A)).astype(np.float32)
-    return {"images": images, "proprio": proprio, "prompt": prompt}
-
-
-def expected_actions(obs):
-    prompts = [obs["prompt"]] * obs["proprio"].shape[0] if isinstance(obs["prompt"], str) else obs["prompt"]
-    return run_policy(EchoPolicy(), {**obs, "prompt": prompts})
-
-
 def test_array_encoding_round_trips_and_rejects_pickle_like_input():
     arrays = {"u8": np.arange(6, dtype=np.uint8).reshape(2, 3), "f32": np.float32([[1.5, -2.0]]),
-              "bool": np.array([True, False]), "empty": np.zeros((0, 4), np.float64)}
-    decoded = protocol.unpack(protocol.pack({"a": arrays}))["a"]
-    for name, array in arrays.items():
-        assert decoded[name].dtype == array.dtype and decoded[name].shape == array.shape
-        np.testing.assert_array_equal(decoded[name], array)
+              "bool": np.array([True, False]), "empty": np.zeros((0, 4), np.float64),
+              "big-endian": np.arange(3, dtype=">i4")}
+    packed = protocol.pack({"a": arrays})
+    raw = msgpack.unpackb(packed, raw=False)["a"]["f32"]  # openpi's layout: bytes keys, dtype.str
+    assert raw == {b"__ndarray__": True, b"data": np.float32([[1.5, -2.0]]).tobytes(), b"dtype": "<f4", b"shape": [1, 2]}
+    for encoded in (packed, str_keyed({"a": arrays})):
+        decoded = protocol.unpack(encoded)["a"]
+        for name, array in arrays.items():
+            assert decoded[name].dtype == array.dtype.newbyteorder("=") and decoded[name].shape == array.shape
+            np.testing.assert_array_equal(decoded[name], array)
     with pytest.raises(TypeError, match="dtype"):
         protocol.pack({"x": np.array(["a"], dtype=object)})
     with pytest.raises(TypeError, match="cannot encode"):
         protocol.pack({"x": object()})
 
 
-def test_health_and_metadata(server):
+def test_metadata_arrives_on_connect_and_health_over_http(server):
     with PolicyClient(server.uri, timeout_s=5) as client:
-        health = client.health()
-        assert health["status"] == "ok" and health["uptime_s"] >= 0
         assert client.metadata() == EchoPolicy.spec
-        raw = client.request({"type": "metadata"})
+        raw = client.metadata_message
         assert raw["limits"]["max_prompt_chars"] == 64 and raw["action_chunk"] == K
+        image = {"shape": [R, R, 3], "dtype": "uint8"}
+        assert raw["observation_spec"] == {
+            "observation/hand_left_image": image, "observation/hand_right_image": image,
+            "observation/front_image": image, "observation/top_image": image,
+            "observation/state": {"shape": [H, A], "dtype": "float32"}, "prompt": {"shape": [], "dtype": "str"},
+        }
+        np.testing.assert_array_equal(client.infer(**GOOD).actions, expected_actions(GOOD))
+        health = client.health()
+        assert health["status"] == "ok" and health["uptime_s"] >= 0 and health["served"] >= 1
+    with urllib.request.urlopen(f"http://127.0.0.1:{server.port}/healthz", timeout=5) as response:
+        assert response.status == 200 and response.headers["Content-Type"] == "application/json"
+        assert json.loads(response.read())["status"] == "ok"
+
+
+def test_an_observation_built_from_the_metadata_alone_is_served_unbatched(server):
+    with connect(server.uri, open_timeout=2, close_timeout=1) as ws:
+        spec = protocol.unpack(ws.recv(timeout=5))["observation_spec"]
+        rng = np.random.default_rng(3)
+        obs = {key: "pick" if field["dtype"] == "str" else
+               rng.integers(0, 256, field["shape"]).astype(field["dtype"]) if field["dtype"] == "uint8" else
+               rng.normal(size=field["shape"]).astype(field["dtype"]) for key, field in spec.items()}
+        ws.send(protocol.pack(obs))
+        reply = protocol.unpack(ws.recv(timeout=5))
+    images = {c: obs[f"observation/{c}_image"][None] for c in CAMERAS}
+    want = expected_actions({"images": images, "proprio": obs["observation/state"][None], "prompt": "pick"})
+    assert reply["actions"].shape == (K, A) and reply["batch_worlds"] == 1
+    np.testing.assert_array_equal(reply["actions"], want[0])
 
 
 def test_infer_returns_the_policy_chunk_and_timing(server):
@@ -113,77 +95,107 @@ def test_infer_returns_the_policy_chunk_and_timing(server):
     assert stages <= timing["server_ms"] + 1e-3 <= timing["roundtrip_ms"] + 1e-3
 
 
-def _encoded(obs):
-    return {"type": "infer", "id": 7, "observation": obs}
+def _wire(obs):
+    """The wire observation of a test observation (images camera -> [W, h, w, 3])."""
+    return protocol.observation_message(obs["images"], obs["proprio"], obs["prompt"])
 
 
-def _with(obs, **changes):
-    return {**obs, **changes}
+def _with(wire, **changes):
+    return {**wire, **{key.replace("__", "/"): value for key, value in changes.items()}}
 
 
-def _images_with(obs, camera, value):
-    images = dict(obs["images"])
-    if value is None:
-        del images[camera]
-    else:
-        images[camera] = value
-    return _with(obs, images=images)
+def _without(wire, key):
+    return {k: v for k, v in wire.items() if k != key}
+
+
+def _str_keyed_array(value):
+    return {"__ndarray__": True, "dtype": value.dtype.name, "shape": list(value.shape),
+            "data": np.ascontiguousarray(value, value.dtype.newbyteorder("<")).tobytes()}
+
+
+def _bytes_keyed(message):
+    """Hand-made array maps (str keys) in openpi's form (bytes keys)."""
+    if isinstance(message, dict) and protocol.ARRAY_TAG in message:
+        return {k.encode(): v for k, v in message.items()}
+    return {k: _bytes_keyed(v) for k, v in message.items()} if isinstance(message, dict) else message
+
+
+def str_keyed(message):
+    """The message in the second encoding: array maps with str keys and dtype names."""
+    return msgpack.packb(message, default=_str_keyed_array, use_bin_type=True)
+
+
+def encode(message, encoding):
+    return protocol.pack(_bytes_keyed(message)) if encoding == "openpi" else str_keyed(message)
 
 
 GOOD = observation()
+WIRE = _wire(GOOD)
+STATE, FRONT = protocol.STATE_KEY, "observation/front_image"
 BAD_PROPRIO_NAN = GOOD["proprio"].copy()
 BAD_PROPRIO_NAN[0, 1, 5] = np.nan
 BAD_PROPRIO_INF = GOOD["proprio"].copy()
 BAD_PROPRIO_INF[0, 0, 0] = -np.inf
-BROKEN_ARRAY = {protocol.ARRAY_TAG: 1, "dtype": "float32", "shape": [1, H, A], "data": b"\x00" * 12}
-OBJECT_ARRAY = {protocol.ARRAY_TAG: 1, "dtype": "object", "shape": [1], "data": b"\x80\x04N."}
+BROKEN_ARRAY = {protocol.ARRAY_TAG: True, "dtype": "float32", "shape": [1, H, A], "data": b"\x00" * 12}
+OBJECT_ARRAY = {protocol.ARRAY_TAG: True, "dtype": "object", "shape": [1], "data": b"\x80\x04N."}
+PICKLE_DTYPE_STR = {protocol.ARRAY_TAG: True, "dtype": "|O", "shape": [1], "data": b"\x80\x04N."}
 
 BAD_REQUESTS = {
     "malformed msgpack": (b"\xc1\x00\x01", protocol.ERROR_MALFORMED, "not valid msgpack"),
-    "truncated msgpack": (protocol.pack(_encoded(GOOD))[:-10], protocol.ERROR_MALFORMED, "not valid msgpack"),
+    "truncated msgpack": (protocol.pack(WIRE)[:-10], protocol.ERROR_MALFORMED, "not valid msgpack"),
     "deeply nested msgpack": (b"\x91" * 5000 + b"\xc0", protocol.ERROR_MALFORMED, "StackError"),
     "not a map": (msgpack.packb([1, 2, 3]), protocol.ERROR_MALFORMED, "must be a msgpack map"),
+    "integer map keys": (msgpack.packb({1: 2}), protocol.ERROR_MALFORMED, "not valid msgpack"),
     "text frame": ("hello", protocol.ERROR_MALFORMED, "text frame"),
-    "unknown type": ({"type": "teleport"}, protocol.ERROR_BAD_REQUEST, "'type' must be one of"),
-    "missing observation": ({"type": "infer", "id": 7}, protocol.ERROR_BAD_REQUEST, "missing key(s) ['observation']"),
-    "missing id": ({"type": "infer", "observation": GOOD}, protocol.ERROR_BAD_REQUEST, "missing key(s) ['id']"),
-    "missing proprio": (_encoded({"images": GOOD["images"], "prompt": "x"}), protocol.ERROR_BAD_REQUEST, "['proprio']"),
-    "unexpected key": (_encoded(_with(GOOD, depth=1)), protocol.ERROR_BAD_REQUEST, "unexpected key(s) ['depth']"),
-    "missing camera": (_encoded(_images_with(GOOD, "top", None)), protocol.ERROR_BAD_OBSERVATION, "missing ['top']"),
-    "unknown camera": (_encoded(_images_with(GOOD, "wrist", GOOD["images"]["top"])), protocol.ERROR_BAD_OBSERVATION, "unknown ['wrist']"),
-    "image with 4 channels": (_encoded(_images_with(GOOD, "front", np.zeros((1, R, R, 4), np.uint8))),
-                              protocol.ERROR_BAD_OBSERVATION, f"'images.front' must be uint8 [1, height, width, 3], got uint8 [1, {R}, {R}, 4]"),
-    "image of another world count": (_encoded(_images_with(GOOD, "top", np.zeros((2, R, R, 3), np.uint8))),
+    "our old envelope": ({"type": "infer", "id": 7, "observation": {}}, protocol.ERROR_BAD_REQUEST,
+                         "unexpected ['id', 'observation', 'type']"),
+    "missing state": (_without(WIRE, STATE), protocol.ERROR_BAD_REQUEST, "missing ['observation/state']"),
+    "unexpected key": (_with(WIRE, depth=1), protocol.ERROR_BAD_REQUEST, "unexpected ['depth']"),
+    "missing camera": (_without(WIRE, "observation/top_image"), protocol.ERROR_BAD_REQUEST, "missing ['observation/top_image']"),
+    "unknown camera": (_with(WIRE, observation__wrist_image=WIRE[FRONT]), protocol.ERROR_BAD_REQUEST,
+                       "unexpected ['observation/wrist_image']"),
+    "image with 4 channels": (_with(WIRE, observation__front_image=np.zeros((1, R, R, 4), np.uint8)),
+                              protocol.ERROR_BAD_OBSERVATION,
+                              f"'observation/front_image' must be uint8 [1, height, width, 3], got uint8 [1, {R}, {R}, 4]"),
+    "image of another world count": (_with(WIRE, observation__top_image=np.zeros((2, R, R, 3), np.uint8)),
                                      protocol.ERROR_BAD_OBSERVATION, f"got uint8 [2, {R}, {R}, 3]"),
-    "image without a batch axis": (_encoded(_images_with(GOOD, "top", np.zeros((R, R, 3), np.uint8))),
-                                   protocol.ERROR_BAD_OBSERVATION, f"got uint8 [{R}, {R}, 3]"),
-    "image wrong dtype": (_encoded(_images_with(GOOD, "hand_left", np.zeros((1, R, R, 3), np.float32))),
-                          protocol.ERROR_BAD_OBSERVATION, "'images.hand_left' must be uint8"),
-    "image not an array": (_encoded(_images_with(GOOD, "top", [1, 2])), protocol.ERROR_BAD_OBSERVATION, "got list"),
-    "proprio NaN": (_encoded(_with(GOOD, proprio=BAD_PROPRIO_NAN)), protocol.ERROR_BAD_OBSERVATION, "NaN or infinite"),
-    "proprio infinite": (_encoded(_with(GOOD, proprio=BAD_PROPRIO_INF)), protocol.ERROR_BAD_OBSERVATION, "NaN or infinite"),
-    "proprio wrong shape": (_encoded(_with(GOOD, proprio=np.zeros((1, H + 1, A), np.float32))),
-                            protocol.ERROR_BAD_OBSERVATION, f"'proprio' must be float32 [W, {H}, {A}]"),
-    "proprio float64": (_encoded(_with(GOOD, proprio=GOOD["proprio"].astype(np.float64))), protocol.ERROR_BAD_OBSERVATION, "got float64"),
-    "too many worlds": (_encoded(observation(n_worlds=4)), protocol.ERROR_BAD_OBSERVATION, "the server takes 1 to 3"),
-    "over-long prompt": (_encoded(_with(GOOD, prompt="x" * 65)), protocol.ERROR_BAD_OBSERVATION, "1 to 64 characters, got 65"),
-    "empty prompt": (_encoded(_with(GOOD, prompt="")), protocol.ERROR_BAD_OBSERVATION, "got 0"),
-    "prompt list wrong length": (_encoded(_with(GOOD, prompt=["a", "b"])), protocol.ERROR_BAD_OBSERVATION, "list of 1 strings"),
-    "array byte count lies": (_encoded(_with(GOOD, proprio=BROKEN_ARRAY)), protocol.ERROR_MALFORMED, "needs 184 bytes, got 12"),
-    "array dtype not whitelisted": (_encoded(_with(GOOD, proprio=OBJECT_ARRAY)), protocol.ERROR_MALFORMED, "'object' is not one of"),
+    "image without the batch axis of the state": (_with(WIRE, observation__top_image=np.zeros((R, R, 3), np.uint8)),
+                                                  protocol.ERROR_BAD_OBSERVATION, f"got uint8 [{R}, {R}, 3]"),
+    "unbatched state, batched image": (_with(WIRE, observation__state=GOOD["proprio"][0]), protocol.ERROR_BAD_OBSERVATION,
+                                       f"'observation/hand_left_image' must be uint8 [height, width, 3], got uint8 [1, {R}, {R + 1}, 3]"),
+    "image wrong dtype": (_with(WIRE, observation__hand_left_image=np.zeros((1, R, R, 3), np.float32)),
+                          protocol.ERROR_BAD_OBSERVATION, "'observation/hand_left_image' must be uint8"),
+    "image not an array": (_with(WIRE, observation__top_image=[1, 2]), protocol.ERROR_BAD_OBSERVATION, "got list"),
+    "state NaN": (_with(WIRE, observation__state=BAD_PROPRIO_NAN), protocol.ERROR_BAD_OBSERVATION, "NaN or infinite"),
+    "state infinite": (_with(WIRE, observation__state=BAD_PROPRIO_INF), protocol.ERROR_BAD_OBSERVATION, "NaN or infinite"),
+    "state wrong shape": (_with(WIRE, observation__state=np.zeros((1, H + 1, A), np.float32)),
+                          protocol.ERROR_BAD_OBSERVATION, f"'observation/state' must be float32 [{H}, {A}] (one world) or [W, {H}, {A}]"),
+    "state float64": (_with(WIRE, observation__state=GOOD["proprio"].astype(np.float64)), protocol.ERROR_BAD_OBSERVATION, "got float64"),
+    "state not an array": (_with(WIRE, observation__state="0"), protocol.ERROR_BAD_OBSERVATION, "got str"),
+    "too many worlds": (_wire(observation(n_worlds=4)), protocol.ERROR_BAD_OBSERVATION, "the server takes 1 to 3"),
+    "over-long prompt": (_with(WIRE, prompt="x" * 65), protocol.ERROR_BAD_OBSERVATION, "1 to 64 characters, got 65"),
+    "empty prompt": (_with(WIRE, prompt=""), protocol.ERROR_BAD_OBSERVATION, "got 0"),
+    "prompt list wrong length": (_with(WIRE, prompt=["a", "b"]), protocol.ERROR_BAD_OBSERVATION, "list of 1 strings"),
+    "prompt not a string": (_with(WIRE, prompt=3), protocol.ERROR_BAD_OBSERVATION, "'prompt' must be a string"),
+    "array byte count lies": (_with(WIRE, observation__state=BROKEN_ARRAY), protocol.ERROR_MALFORMED, "needs 184 bytes, got 12"),
+    "array dtype not whitelisted": (_with(WIRE, observation__state=OBJECT_ARRAY), protocol.ERROR_MALFORMED, "'object' is not one of"),
+    "array dtype.str of objects": (_with(WIRE, observation__state=PICKLE_DTYPE_STR), protocol.ERROR_MALFORMED, "'|O' is not one of"),
 }
 
 
+@pytest.mark.parametrize("encoding", ["openpi", "str_keys"])
 @pytest.mark.parametrize("name", list(BAD_REQUESTS))
-def test_bad_request_gets_an_error_naming_the_problem_and_the_connection_keeps_serving(server, name):
+def test_bad_request_gets_an_error_naming_the_problem_and_the_connection_keeps_serving(server, name, encoding):
     payload, code, fragment = BAD_REQUESTS[name]
-    data = payload if isinstance(payload, (bytes, str)) else protocol.pack(payload)
+    data = payload if isinstance(payload, (bytes, str)) else encode(payload, encoding)
     with connect(server.uri, open_timeout=2, close_timeout=1) as ws:
+        protocol.unpack(ws.recv(timeout=5))  # the metadata
         ws.send(data)
-        reply = protocol.unpack(ws.recv(timeout=5))
-        assert reply["type"] == "error" and reply["error"] == code, reply
-        assert fragment in reply["message"], reply["message"]
-        ws.send(protocol.pack(_encoded(GOOD)))
+        reply = ws.recv(timeout=5)
+        assert isinstance(reply, str), reply  # errors are text frames, as openpi's servers send them
+        assert protocol.parse_error_text(reply) == (code, reply[len(code) + 2:]), reply
+        assert fragment in reply, reply
+        ws.send(encode(WIRE, encoding))
         good = protocol.unpack(ws.recv(timeout=5))
         np.testing.assert_array_equal(good["actions"], expected_actions(GOOD))
 
@@ -218,7 +230,7 @@ def _wait_for(predicate, timeout_s=5.0):
 
 def test_client_that_disconnects_mid_request_does_not_disturb_the_server(server):
     with connect(server.uri, open_timeout=2, close_timeout=1) as ws:
-        ws.send(protocol.pack(_encoded(_with(GOOD, prompt="sleep:0.3"))))
+        ws.send(protocol.pack(_with(WIRE, prompt="sleep:0.3")))
     # the server is still computing that reply when the socket goes away.
     with PolicyClient(server.uri, timeout_s=5) as client:
         np.testing.assert_array_equal(client.infer(**GOOD).actions, expected_actions(GOOD))
@@ -241,8 +253,9 @@ def test_many_clients_at_once_each_get_their_own_answers_and_extra_clients_are_r
     holders = [PolicyClient(server.uri, timeout_s=5) for _ in range(LIMITS.max_clients)]
     try:
         _wait_for(lambda: server.server.clients == LIMITS.max_clients)
-        with pytest.raises(ServerError, match="server busy: 4 clients connected, limit 4"):
-            PolicyClient(server.uri, timeout_s=5).health()
+        with pytest.raises(ServerError, match="server busy: 4 clients connected, limit 4") as refused:
+            PolicyClient(server.uri, timeout_s=5)  # refused on connect, before any metadata
+        assert refused.value.code == protocol.ERROR_BUSY
     finally:
         for holder in holders:
             holder.close()
@@ -262,10 +275,10 @@ def test_idle_connections_are_closed_after_the_timeout():
     limits = ServerLimits(idle_timeout_s=0.3, open_timeout_s=2.0)
     with ServerThread(PolicyServer(EchoPolicy(), limits, port=0)) as running:
         with PolicyClient(running.uri, timeout_s=5) as client:
-            client.health()
+            np.testing.assert_array_equal(client.infer(**GOOD).actions, expected_actions(GOOD))
             time.sleep(0.6)
             with pytest.raises(ServerError, match="idle for 0.3 s"):
-                client.health()
+                client.infer(**GOOD)
 
 
 def test_robot_interface_plays_chunks_and_switches_prompt_with_the_planner(server):
@@ -284,7 +297,7 @@ def test_robot_interface_plays_chunks_and_switches_prompt_with_the_planner(serve
             prompt = config.pick_prompt if issued < 2 else config.pass_prompt
             want = expected_actions({"images": obs["images"], "proprio": history, "prompt": prompt})[:, t - issued]
             np.testing.assert_array_equal(action, want)
-        assert robot.prompts == [config.pass_prompt] and len(robot.timings) == 3
+        assert robot.loop.prompts == [config.pass_prompt] and len(robot.timings) == 3
 
 
 def _concurrently(server, prompts, delay_s=0.15, sizes=None):

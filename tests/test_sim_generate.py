@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from vla_jax.data.postprocess import PostprocessConfig, process_recording
-from vla_jax.data.recording import read_recording
+from vla_jax.data.recording import Recorder, read_recording
 from vla_jax.sim import generate
 
 
@@ -45,3 +45,35 @@ def test_episode_targets_follow_the_paper_preset():
     assert generate.episode_targets("pick", 4, None) == [0, 1, 0, 1]
     with pytest.raises(ValueError, match="--episodes"):
         generate.episode_targets("pick", None, None)
+
+
+def test_dart_offsets_are_a_stationary_ou_process_of_the_given_std():
+    dt = generate.COMMAND_EVERY / generate.STATE_HZ
+    offsets = np.concatenate([generate.dart_offsets(np.random.default_rng(s), 2000, 0.01, dt) for s in range(8)])
+    assert np.std(offsets) == pytest.approx(0.01, rel=0.1)
+    # lag-k autocorrelation of an OU process: exp(-k dt / tau)
+    series = offsets.reshape(8, 2000, 3)
+    lag = 10
+    corr = np.mean(series[:, lag:] * series[:, :-lag]) / np.mean(series**2)
+    assert corr == pytest.approx(np.exp(-lag * dt / generate.DART_TIME_CONSTANT_S), abs=0.08)
+    assert not np.any(generate.dart_offsets(np.random.default_rng(0), 10, 0.0, dt))
+
+
+def test_dart_moves_the_arm_and_records_the_clean_commands(tmp_path):
+    """The pick plan is a function of time and the episode's parameters, so the recorded commands
+    (the labels) of one seed are the same with and without DART noise, while the arm, which
+    executed the noisy commands, went elsewhere."""
+    clean = generate.EpisodeRunner("pick", "A", 16)
+    noisy = generate.EpisodeRunner("pick", "A", 16, dart_noise=0.02)
+    recordings = {}
+    for name, runner in (("clean", clean), ("noisy", noisy)):
+        path = tmp_path / f"{name}.h5"
+        runner.simulate(7, 0, lambda meta, path=path: Recorder(path, meta))
+        recordings[name] = read_recording(path)
+    n = min(len(recordings["clean"].action_t), len(recordings["noisy"].action_t))
+    np.testing.assert_allclose(recordings["noisy"].action[:n], recordings["clean"].action[:n], atol=1e-5)
+    m = min(len(recordings["clean"].state_t), len(recordings["noisy"].state_t))
+    drift = np.linalg.norm(recordings["noisy"].state[:m, :3] - recordings["clean"].state[:m, :3], axis=-1)
+    assert drift.max() > 0.01
+    with h5py.File(tmp_path / "noisy.h5") as f:
+        assert json.loads(f.attrs["extra_json"])["dart_noise_m"] == 0.02

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from vla_jax.data.labels import project_points
+from vla_jax.rig import CAMERAS
 from vla_jax.sim import scene
 from vla_jax.sim.env import make_env
 from vla_jax.sim.render import SceneRenderer
@@ -52,7 +53,7 @@ def test_keypoint_projection_matches_render(pointing_state, keypoint):
     poses = renderer.camera_poses()
     point = np.asarray(state.obs["keypoints"][0, keypoint], np.float64)
     checked = 0
-    for name, image in zip(scene.CAMERAS, images):
+    for name, image in zip(CAMERAS, images):
         normalised, depth = project_points(point[None], poses[name], renderer.intrinsics[name])
         uv = normalised * SIZE  # pixels (square images)
         inside = depth[0] > 0 and np.all((uv[0] > 4) & (uv[0] < SIZE - 4))

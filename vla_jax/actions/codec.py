@@ -18,6 +18,7 @@ evaluation and the server call.
 """
 
 import dataclasses
+from typing import Literal
 
 import jax
 import jax.numpy as jnp
@@ -31,14 +32,26 @@ from vla_jax.actions.rotation import (
     quat_to_rotvec,
     rotvec_to_quat,
 )
+from vla_jax.config.overrides import require
+from vla_jax.rig import JOINTS, NUM_HAND_JOINTS, POSITION, QUATERNION, RAW_DIM
 
-RAW_DIM = 23
-N_JOINTS = 16
-POSITION = slice(0, 3)
-QUATERNION = slice(3, 7)
-JOINTS = slice(7, 23)
 COMPACT_POSE_DIM = 6  # delta_pos(3) + rotvec(3)
+# The compact action's parts: [delta_pos(3), rotvec(3), pca(k)].
+DELTA_POSITION, ROTATION_VECTOR, HAND_PCA = slice(0, 3), slice(3, COMPACT_POSE_DIM), slice(COMPACT_POSE_DIM, None)
 CODEC_KINDS = ("compact", "identity")
+
+
+@dataclasses.dataclass(frozen=True)
+class ActionSpaceConfig:
+    """The paper's action post-processing: "compact" (delta pos, rotvec, PCA) or "identity" (raw 23-D)."""
+
+    kind: Literal["compact", "identity"] = "compact"
+    n_components: int = 4
+    normalization: Literal["bounds", "gaussian"] = "bounds"
+
+    def __post_init__(self):
+        require(self, "n_components", 1 <= self.n_components <= NUM_HAND_JOINTS,
+                f"an integer in [1, {NUM_HAND_JOINTS}] (principal components of the {NUM_HAND_JOINTS} hand joints)")
 
 
 def encode_position(target_pos, current_pos):
@@ -202,9 +215,9 @@ def raw_from_compact(compact, state, pca: PCA):
     """Inverse of `compact_actions`: `[..., 6 + k]` -> raw `[..., 23]` (unit quaternions)."""
     return jnp.concatenate(
         [
-            decode_position(compact[..., 0:3], state[..., POSITION]),
-            decode_rotation(compact[..., 3:6], state[..., QUATERNION]),
-            pca_decode(pca, compact[..., COMPACT_POSE_DIM:]),
+            decode_position(compact[..., DELTA_POSITION], state[..., POSITION]),
+            decode_rotation(compact[..., ROTATION_VECTOR], state[..., QUATERNION]),
+            pca_decode(pca, compact[..., HAND_PCA]),
         ],
         axis=-1,
     )
@@ -251,8 +264,8 @@ class ActionCodec:
                 raise ValueError(f"stats.json['raw_action']: expected {RAW_DIM} dims, got {raw_stats.dim}")
             return cls(kind, normalization, clip, raw_stats, None)
         pca = PCA.from_json(stats["hand_pca"], "stats.json['hand_pca']")
-        if pca.mean.shape[0] != N_JOINTS:
-            raise ValueError(f"stats.json['hand_pca']: expected {N_JOINTS} joints, got {pca.mean.shape[0]}")
+        if pca.mean.shape[0] != NUM_HAND_JOINTS:
+            raise ValueError(f"stats.json['hand_pca']: expected {NUM_HAND_JOINTS} joints, got {pca.mean.shape[0]}")
         if not 1 <= n_components <= pca.n_components:
             raise ValueError(f"ActionCodec: n_components must be in 1..{pca.n_components}, got {n_components}")
         compact_stats = norm.NormStats.from_json(stats["compact_action"], "stats.json['compact_action']")

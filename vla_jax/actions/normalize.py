@@ -113,6 +113,11 @@ def _location_and_scale(stats: NormStats, kind: str):
     raise ValueError(f"normalisation kind must be one of {KINDS}, got {kind!r}")
 
 
+def scale(stats: NormStats, kind: str = "bounds"):
+    """The per-dimension divisor of `normalize` `[D]`: one normalised unit in the data's own units."""
+    return _location_and_scale(stats, kind)[1]
+
+
 def normalize(x, stats: NormStats, kind: str = "bounds", clip: bool = False):
     """Normalise `x [..., D]` per dimension; `clip` bounds the result to `[-1, 1]` (bounds kind only)."""
     loc, scale = _location_and_scale(stats, kind)

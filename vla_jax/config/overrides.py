@@ -13,17 +13,30 @@ import difflib
 import itertools
 import types
 import typing
-from typing import Any, Iterator, Literal, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Literal, Mapping, Sequence
 
 
 class ConfigError(ValueError):
     """A bad config key or value; the message names the key, the value and the expected form."""
 
 
-def _closest(name: str, candidates: Sequence[str]) -> str:
+def require(config: Any, field: str, ok: bool, allowed: str) -> None:
+    """A config section's own check of one field (called from `__post_init__`): raises a
+    ValueError naming the section, the field, its value and what is allowed, which
+    `apply_overrides` turns into a ConfigError naming the dotted key that set it."""
+    if not ok:
+        raise ValueError(f"{type(config).__name__}.{field}={getattr(config, field)!r}: expected {allowed}")
+
+
+def did_you_mean(name: str, candidates: Iterable[str]) -> str:
+    """"; did you mean 'x'?" for the known name closest to a mistyped one, "" when none is close.
+    Every lookup by name (registries, config keys, tasks, model sizes) answers a typo with it."""
     match = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.5)
-    hint = f"; did you mean '{match[0]}'?" if match else ""
-    return f"{hint} (known: {', '.join(sorted(candidates))})"
+    return f"; did you mean '{match[0]}'?" if match else ""
+
+
+def _closest(name: str, candidates: Sequence[str]) -> str:
+    return f"{did_you_mean(name, candidates)} (known: {', '.join(sorted(candidates))})"
 
 
 def _type_name(tp: Any) -> str:
@@ -73,7 +86,11 @@ def coerce(value: Any, tp: Any, key: str) -> Any:
         if origin is tuple:
             items = value
             if isinstance(value, str):
-                items = [part for part in value.strip("()[] ").split(",") if part.strip()]
+                text = value.strip()
+                opened, closed = text.startswith(("(", "[")), text.endswith((")", "]"))
+                if (opened or closed) and (text[:1] + text[-1:]) not in ("()", "[]"):
+                    raise ValueError(value)  # an unbalanced bracket
+                items = [part for part in text.strip("()[] ").split(",") if part.strip()]
             if not isinstance(items, (list, tuple)):
                 raise ValueError(value)
             if len(args) == 2 and args[1] is Ellipsis:
@@ -143,7 +160,12 @@ def _set_path(config: Any, path: Sequence[str], value: Any, full_key: str) -> An
         new_value = coerce(value, hints[head], full_key)
     else:
         new_value = _set_path(getattr(config, head), path[1:], value, full_key)
-    return dataclasses.replace(config, **{head: new_value})
+    try:
+        return dataclasses.replace(config, **{head: new_value})
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:  # the section's own checks (`require`, `__post_init__`)
+        raise ConfigError(f"config key '{full_key}': {value!r} is not allowed ({err})") from None
 
 
 def apply_overrides(config: Any, overrides: Mapping[str, Any]) -> Any:
@@ -173,6 +195,9 @@ def parse_assignments(items: Sequence[str]) -> dict[str, str]:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
             raise ConfigError(f"override '{item}' is not of the form key.path=value")
+        if key.strip() in parsed:
+            raise ConfigError(f"config key '{key.strip()}' is given twice ({parsed[key.strip()]!r} and "
+                              f"{value.strip()!r}); give each key once")
         parsed[key.strip()] = value.strip()
     return parsed
 
@@ -184,25 +209,30 @@ def expand_sweep(items: Sequence[str]) -> list[dict[str, str]]:
     """
     axes: list[tuple[str, list[str]]] = []
     for key, values in parse_assignments(items).items():
-        choices = _split_sweep_values(values)
+        choices = _split_sweep_values(key, values)
         if not choices:
             raise ConfigError(f"sweep '{key}' has no values; write {key}=v1,v2,...")
         axes.append((key, choices))
     return [dict(zip([k for k, _ in axes], point)) for point in itertools.product(*[v for _, v in axes])]
 
 
-def _split_sweep_values(text: str) -> list[str]:
+def _split_sweep_values(key: str, text: str) -> list[str]:
     values, depth, current = [], 0, ""
     for char in text:
         if char in "([":
             depth += 1
         elif char in ")]":
             depth -= 1
+            if depth < 0:
+                break
         if char == "," and depth == 0:
             values.append(current.strip())
             current = ""
         else:
             current += char
+    if depth:
+        raise ConfigError(f"sweep '{key}': unbalanced brackets in {text!r}; write a tuple value as "
+                          f"{key}=[a,b],[c,d]")
     if current.strip():
         values.append(current.strip())
     return values
@@ -237,14 +267,51 @@ def from_dict(cls: Any, data: Mapping[str, Any], where: str = "config") -> Any:
             kwargs[name] = from_dict(tp, value, f"{where}.{name}")
         else:
             kwargs[name] = coerce(value, tp, f"{where}.{name}")
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except ConfigError:
+        raise
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{where}: {err}") from None
 
 
-def iter_keys(config: Any, prefix: str = "") -> Iterator[str]:
-    """Every dotted leaf key of a config (used to list what `--set` accepts)."""
+def cli_value(value: Any) -> str:
+    """A value as `--set` reads it back: `coerce(cli_value(v), type, key) == v` for every
+    supported annotation (tuples comma-separated in brackets, None as `none`, bools lower-case)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (tuple, list)):
+        return "[" + ",".join(cli_value(item) for item in value) + "]"
+    return str(value)
+
+
+def describe_keys(config: Any, prefix: str = "") -> Iterator[tuple[str, str, Any]]:
+    """Every dotted leaf key of a config as (key, type name, current value): what `--set` accepts."""
+    hints = typing.get_type_hints(type(config))
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         if dataclasses.is_dataclass(value):
-            yield from iter_keys(value, prefix + f.name + ".")
+            yield from describe_keys(value, prefix + f.name + ".")
         else:
-            yield prefix + f.name
+            tp = hints[f.name]
+            # generics in full (`tuple[str, ...]`, `Literal['l1', 'l2']`), plain classes by name
+            name = _type_name(tp) if typing.get_origin(tp) is None else str(tp).replace("typing.", "")
+            yield prefix + f.name, name, value
+
+
+def key_table(config: Any) -> str:
+    """`describe_keys` as a table grouped by section: one `key  type  value` line per key, values
+    written as `--set` takes them."""
+    rows = list(describe_keys(config))
+    width = max(len(key) for key, _, _ in rows)
+    type_width = max(len(tp) for _, tp, _ in rows)
+    lines, section = [], None
+    for key, tp, value in rows:
+        here = key.split(".")[0] if "." in key else "run"
+        if here != section:
+            section = here
+            lines.append(f"[{section}]")
+        lines.append(f"  {key:{width}s}  {tp:{type_width}s}  {cli_value(value)}")
+    return "\n".join(lines)

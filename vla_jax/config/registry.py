@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import difflib
 from typing import Generic, Iterator, TypeVar
 
-from vla_jax.config.overrides import ConfigError
+from vla_jax.config.overrides import ConfigError, did_you_mean
 
 T = TypeVar("T")
 
@@ -25,10 +24,8 @@ class Registry(Generic[T]):
 
     def get(self, name: str) -> T:
         if name not in self._entries:
-            match = difflib.get_close_matches(name, list(self._entries), n=1, cutoff=0.4)
-            hint = f"; did you mean '{match[0]}'?" if match else ""
             raise ConfigError(
-                f"unknown {self.kind} '{name}'{hint} (known: {', '.join(sorted(self._entries))})"
+                f"unknown {self.kind} '{name}'{did_you_mean(name, self._entries)} (known: {', '.join(sorted(self._entries))})"
             )
         return self._entries[name]
 

@@ -34,8 +34,9 @@ import dataclasses
 
 import numpy as np
 
+from vla_jax.rig import QUATERNION
+
 MODES = ("open_loop", "ensemble")
-RAW_QUAT_SLICE = slice(3, 7)  # quaternion (w, x, y, z) inside the 23-D raw action
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,7 +90,7 @@ class ChunkBroker:
         n_worlds: int,
         chunk_size: int,
         action_dim: int,
-        quat_slice: slice | None = RAW_QUAT_SLICE,
+        quat_slice: slice | None = QUATERNION,
     ):
         if n_worlds < 1 or chunk_size < 1 or action_dim < 1:
             raise ValueError(

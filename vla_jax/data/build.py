@@ -1,42 +1,47 @@
 """Post-processed trajectories -> TFDS dataset + stats.json, in one dataset folder.
 
-    python -m vla_jax.data.build --processed DIR [--out DIR] [--val-fraction 0.1] [--seed 0] [--chunk 16]
+    python -m vla_jax.data.build --processed DIR [--out DIR] [--val-fraction 0.1] [--seed 0] [--chunk 16] \
+        [--file-format array_record|tfrecord] [--replace]
     python -m vla_jax.data.build --processed DIR [--out DIR] --refresh-stats
 
 --processed is the --out folder of `vla_jax.data.postprocess` (it holds trajectories/); --out
 defaults to the same folder, which then holds everything: trajectories/, tfds/, stats.json.
-The build writes into a temporary folder and moves tfds/ and stats.json in at the end. It
-refuses to overwrite an existing dataset (nothing in --out is lost). `--refresh-stats` instead
-recomputes an existing dataset's stats.json with this code's statistics (same split, same chunk;
-for a dataset built by older code) and replaces it atomically; tfds/ is left as it is.
+stats.json is the dataset's completion marker: the build stages tfds/ and stats.json beside
+--out, then moves tfds/ in and stats.json last (vla_jax.data.staging), and every reader refuses
+a folder without it, so an interrupted build is never read (and is simply rebuilt). A folder
+that already holds a stats.json is refused unless --replace is given; the old dataset is then
+replaced once the new one is complete. `--refresh-stats` instead recomputes an existing
+dataset's stats.json with this code's statistics (same split, same chunk; for a dataset built by
+older code) and replaces it atomically; tfds/ is left as it is.
+`--file-format tfrecord` (needs TensorFlow) writes the build that tf.data readers such as OpenVLA's
+and Octo's RLDS loaders read; training here reads the default `array_record` build.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 from tqdm import tqdm
 
-from vla_jax.data.dataset import build_tfds, split_trajectories
-from vla_jax.data.postprocess import commit_output
+from vla_jax.data.dataset import FILE_FORMATS, build_tfds, check_file_format, split_trajectories
+from vla_jax.data.staging import exit_on_sigterm, staged_entries
 from vla_jax.data.stats import STATS_FILE, compute_stats, write_stats
 from vla_jax.data.trajectory import read_trajectory
 
 
 def build_dataset(processed_dir, out_dir=None, *, val_fraction: float = 0.1, seed: int = 0,
-                  chunk: int = 16) -> dict:
+                  chunk: int = 16, file_format: str = "array_record", replace: bool = False) -> dict:
     """Build the dataset folder; returns the statistics written to stats.json."""
+    check_file_format(file_format)
     processed_dir = Path(processed_dir)
     out_dir = Path(out_dir) if out_dir is not None else processed_dir
-    for existing in (out_dir / "tfds", out_dir / STATS_FILE):
-        if existing.exists():
-            raise FileExistsError(f"{existing}: field '--out': a dataset is already there; expected a folder "
-                                  f"without tfds/ and {STATS_FILE} (remove them or choose another --out)")
+    if (out_dir / STATS_FILE).exists() and not replace:
+        raise FileExistsError(f"{out_dir / STATS_FILE}: field '--out': a dataset is already built there; expected "
+                              f"a folder without {STATS_FILE} (pass --replace to rebuild it; the old one is kept "
+                              f"until the new one is complete)")
     paths, trajectories = _read_trajectories(processed_dir)
     cameras = {t.cameras for t in trajectories}
     if len(cameras) != 1:
@@ -45,16 +50,10 @@ def build_dataset(processed_dir, out_dir=None, *, val_fraction: float = 0.1, see
     split = split_trajectories(list(by_id), val_fraction, seed)
     stats = compute_stats(trajectories, {"seed": seed, "val_fraction": val_fraction, **split}, chunk=chunk)
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=out_dir.parent, prefix=f".{out_dir.name}.build-"))
-    tmp.chmod(0o755)
-    try:
-        build_tfds({name: [by_id[i] for i in ids] for name, ids in split.items()}, cameras.pop(), tmp / "tfds")
+    with staged_entries(out_dir, ("tfds", STATS_FILE), marker=STATS_FILE) as tmp:
+        build_tfds({name: [by_id[i] for i in ids] for name, ids in split.items()}, cameras.pop(), tmp / "tfds",
+                   file_format)
         write_stats(stats, tmp)
-        commit_output(tmp, out_dir)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp)
     return stats
 
 
@@ -97,12 +96,17 @@ def main(argv=None) -> int:
     parser.add_argument("--val-fraction", type=float, default=0.1)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--chunk", type=int, default=16, help="action chunk used for the compact-action statistics")
+    parser.add_argument("--file-format", choices=FILE_FORMATS, default="array_record",
+                        help="tfrecord (needs TensorFlow) for tf.data readers; array_record to train here")
+    parser.add_argument("--replace", action="store_true",
+                        help="rebuild a dataset already built in --out (the old one kept until the new one is complete)")
     parser.add_argument("--refresh-stats", action="store_true",
                         help="recompute an existing dataset's stats.json with this code (same split and chunk)")
     args = parser.parse_args(argv)
     try:
         stats = (refresh_stats(args.processed, args.out) if args.refresh_stats else
-                 build_dataset(args.processed, args.out, val_fraction=args.val_fraction, seed=args.seed, chunk=args.chunk))
+                 build_dataset(args.processed, args.out, val_fraction=args.val_fraction, seed=args.seed,
+                               chunk=args.chunk, file_format=args.file_format, replace=args.replace))
     except (FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -113,4 +117,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    exit_on_sigterm()
     sys.exit(main())

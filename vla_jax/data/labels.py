@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from vla_jax.data.recording import NUM_KEYPOINTS, CameraSpec
+from vla_jax.data.recording import CameraSpec
+from vla_jax.rig import NUM_KEYPOINTS
 
 
 def project_points(points_world: np.ndarray, world_from_camera: np.ndarray,

@@ -24,10 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from vla_jax.data.dataset import Episode, dataset_cameras, read_episodes
-from vla_jax.data.recording import CAMERA_NAMES, decode_jpeg
+from vla_jax.data.prompts import PROMPT_WORDINGS, worded_prompt
+from vla_jax.data.recording import decode_jpeg
 from vla_jax.data.stats import collaborators, read_stats
-from vla_jax.data.tokenizer import load_tokenizer
-from vla_jax.data.transforms import ObservationTransform
+from vla_jax.data.tokenizer import MAX_PROMPT_LEN
+from vla_jax.data.transforms import processor_transform
+from vla_jax.rig import CAMERAS, NUM_KEYPOINTS, RAW_DIM
 
 
 @dataclasses.dataclass(frozen=True)
@@ -36,14 +38,17 @@ class LoaderConfig:
     history: int = 2
     chunk: int = 16
     image_size: int = 224
-    cameras: tuple[str, ...] = CAMERA_NAMES
+    cameras: tuple[str, ...] = CAMERAS
     seed: int = 0
-    max_prompt_len: int = 32
+    max_prompt_len: int = MAX_PROMPT_LEN
     workers: int = 2
     prefetch: int = 4  # batches built ahead of the consumer
     split: str = "train"
     shuffle: bool = True  # False: frames in dataset order (evaluation)
-    tokenizer_dir: str | None = None  # a checkpoint folder with tokenizer.model; None: bytes
+    processor: str = "bytes"  # vla_jax.data.transforms.processor_transform: "bytes" or "openvla"
+    tokenizer_dir: str | None = None  # the folder holding tokenizer.model ("openvla")
+    tokenizer_sha256: str = ""  # "openvla": the tokenizer.model's recorded hash, checked
+    prompt: str = "tacit"  # the recorded prompt, or "explicit": one naming the cube (vla_jax.data.prompts)
 
     def __post_init__(self):
         for name in ("batch_size", "history", "chunk", "image_size", "max_prompt_len"):
@@ -52,7 +57,9 @@ class LoaderConfig:
         if self.split not in ("train", "val"):
             raise ValueError(f"LoaderConfig.split: got {self.split!r}; expected 'train' or 'val'")
         if not self.cameras or len(set(self.cameras)) != len(self.cameras):
-            raise ValueError(f"LoaderConfig.cameras: got {self.cameras}; expected distinct names from {CAMERA_NAMES}")
+            raise ValueError(f"LoaderConfig.cameras: got {self.cameras}; expected distinct names from {CAMERAS}")
+        if self.prompt not in PROMPT_WORDINGS:
+            raise ValueError(f"LoaderConfig.prompt: got {self.prompt!r}; expected one of {PROMPT_WORDINGS}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -71,24 +78,16 @@ class LoaderState:
         return cls(**{k: int(data[k]) for k in ("epoch", "index", "seed")})
 
 
-def history_indices(t: int, history: int) -> tuple[np.ndarray, np.ndarray]:
-    """Frames t-H+1 .. t (oldest first), clamped at the episode start; pad marks the clamped ones."""
-    wanted = np.arange(t - history + 1, t + 1)
-    return np.maximum(wanted, 0), wanted < 0
+def history_indices(t: int, history: int) -> np.ndarray:
+    """Frames t-H+1 .. t (oldest first), clamped at the episode start (the first frame repeated:
+    a valid state with zero motion, so the model needs no padding flag)."""
+    return np.maximum(np.arange(t - history + 1, t + 1), 0)
 
 
 def chunk_indices(t: int, chunk: int, length: int) -> tuple[np.ndarray, np.ndarray]:
     """Frames t .. t+K-1, clamped at the episode end (repeating the last action); mask marks the real ones."""
     wanted = np.arange(t, t + chunk)
     return np.minimum(wanted, length - 1), wanted < length
-
-
-def shard_batch(batch: dict[str, np.ndarray], num_devices: int) -> dict[str, np.ndarray]:
-    """[B, ...] -> [devices, B / devices, ...] for the data-parallel train step."""
-    size = len(next(iter(batch.values())))
-    if size % num_devices:
-        raise ValueError(f"batch_size {size} is not divisible by {num_devices} devices; expected a multiple")
-    return {k: v.reshape(num_devices, size // num_devices, *v.shape[1:]) for k, v in batch.items()}
 
 
 class Loader:
@@ -106,9 +105,12 @@ class Loader:
         self.episodes: list[Episode] = read_episodes(self.dataset_dir, config.split)
         if not self.episodes:
             raise ValueError(f"{self.dataset_dir}: split '{config.split}' has no episodes")
-        self.transform = ObservationTransform(config.image_size, config.max_prompt_len,
-                                              load_tokenizer(config.tokenizer_dir))
-        self._prompts = {p: self.transform.prompt(p) for p in {e.prompt for e in self.episodes}}
+        self.transform = processor_transform(config.processor, config.image_size, config.max_prompt_len,
+                                             config.tokenizer_dir, config.tokenizer_sha256)
+        self._episode_prompts = [worded_prompt(config.prompt, e.prompt, e.task, e.target_cube,
+                                               f"{self.dataset_dir}: trajectory {e.trajectory_id}")
+                                 for e in self.episodes]
+        self._prompts = {p: self.transform.prompt(p) for p in set(self._episode_prompts)}
         names = collaborators(self.stats)
         self._collaborator = [names.index(e.collaborator) if e.collaborator in names else -1 for e in self.episodes]
         lengths = np.array([len(e) for e in self.episodes])
@@ -139,20 +141,20 @@ class Loader:
         cfg, n, r = self.config, len(self.config.cameras), self.config.image_size
         shapes = {"pixels_siglip": ((n, r, r, 3), np.float32), "pixels_dino": ((n, r, r, 3), np.float32),
                   "tokens": ((cfg.max_prompt_len,), np.int32), "token_mask": ((cfg.max_prompt_len,), np.bool_),
-                  "proprio": ((cfg.history, 23), np.float32), "proprio_pad": ((cfg.history,), np.bool_),
-                  "state": ((23,), np.float32), "raw_actions": ((cfg.chunk, 23), np.float32),
-                  "action_mask": ((cfg.chunk,), np.bool_), "keypoints": ((n, 21, 2), np.float32),
+                  "proprio": ((cfg.history, RAW_DIM), np.float32),
+                  "state": ((RAW_DIM,), np.float32), "raw_actions": ((cfg.chunk, RAW_DIM), np.float32),
+                  "action_mask": ((cfg.chunk,), np.bool_), "keypoints": ((n, NUM_KEYPOINTS, 2), np.float32),
                   "keypoints_visible": ((n,), np.bool_), "target_cube": ((), np.int32), "collaborator": ((), np.int32)}
         return {k: np.empty((size, *shape), dtype) for k, (shape, dtype) in shapes.items()}
 
     def _fill(self, batch: dict[str, np.ndarray], row: int, episode_index: int, t: int) -> None:
         """Write one frame's model inputs and labels into row `row` of the batch (the processor)."""
         cfg, ep = self.config, self.episodes[episode_index]
-        past, batch["proprio_pad"][row] = history_indices(t, cfg.history)
+        past = history_indices(t, cfg.history)
         future, batch["action_mask"][row] = chunk_indices(t, cfg.chunk, len(ep))
         images = [decode_jpeg(ep.images[c][t]) for c in cfg.cameras]
         self.transform.images(images, out={k: batch[k][row] for k in ("pixels_siglip", "pixels_dino")})
-        prompt = self._prompts[ep.prompt]
+        prompt = self._prompts[self._episode_prompts[episode_index]]
         batch["tokens"][row], batch["token_mask"][row] = prompt["tokens"], prompt["token_mask"]
         batch["proprio"][row] = ep.state[past]
         batch["state"][row] = ep.state[t]

@@ -23,10 +23,9 @@ import cv2
 import h5py
 import numpy as np
 
+from vla_jax.rig import CAMERAS, NUM_HAND_JOINTS, NUM_KEYPOINTS
+
 SCHEMA_VERSION = 1
-CAMERA_NAMES = ("hand_left", "hand_right", "front", "top")
-NUM_HAND_JOINTS = 16
-NUM_KEYPOINTS = 21
 JPEG_QUALITY = 95
 
 
@@ -136,9 +135,9 @@ class Recorder:
     def __init__(self, path, meta: RecordingMeta, flush_every_s: float = 1.0):
         self.path, self.meta, self.flush_every_s = Path(path), meta, flush_every_s
         self._specs = {c.name: c for c in meta.cameras}
-        unknown = set(self._specs) - set(CAMERA_NAMES)
+        unknown = set(self._specs) - set(CAMERAS)
         if unknown:
-            raise ValueError(f"{path}: unknown camera names {sorted(unknown)}; expected {CAMERA_NAMES}")
+            raise ValueError(f"{path}: unknown camera names {sorted(unknown)}; expected {CAMERAS}")
         if len(self._specs) != len(meta.cameras):
             raise ValueError(f"{path}: camera names repeat in RecordingMeta.cameras; expected each once")
         if meta.target_cube not in (-1, 0, 1):
@@ -245,24 +244,39 @@ class Recorder:
         self._file.close()
         self._file = None
         if exc_type is None:
-            # Attributes are not SWMR-safe to rewrite, so the flag is set after the SWMR session.
+            # h5py cannot rewrite attributes in SWMR mode: the completion flag is set once that mode is closed.
             with h5py.File(self.path, "r+") as f:
                 f.attrs["complete"] = True
 
 
-def _read_attr(path, attrs, name, kind):
+def _read_attr(path, attrs, name, kind, field=None):
+    """Attribute `name` as a `kind` (str, bool, int or float); `field` names it in errors."""
+    field = field or name
     if name not in attrs:
-        raise RecordingError(path, name, f"missing file attribute (expected {kind.__name__})")
+        raise RecordingError(path, field, f"missing file attribute (expected {kind.__name__})")
     value = attrs[name]
     if kind is str:
         if isinstance(value, bytes):
-            value = value.decode()
+            value = value.decode(errors="replace")
         if not isinstance(value, str):
-            raise RecordingError(path, name, f"expected a string, got {type(value).__name__}")
+            raise RecordingError(path, field, f"expected a string, got {type(value).__name__}")
         return value
+    # A number (or bool) stored as a scalar of a numeric HDF5 type; a string such as 'one' or
+    # 'wide', an array or a complex value is a schema error, not something to coerce.
+    array = np.asarray(value)
+    if array.shape != () or array.dtype.kind not in "biuf":
+        raise RecordingError(path, field, f"expected a scalar of type {kind.__name__}, got {_describe(value)}")
     if kind is bool:
-        return bool(value)
-    return kind(value)
+        return bool(array)
+    if kind is int and not (array.dtype.kind in "biu" or float(array).is_integer()):
+        raise RecordingError(path, field, f"expected an int, got {array.item()!r}")
+    return kind(array)
+
+
+def _describe(value) -> str:
+    """A short description of a wrongly typed value (its repr cut, as a file may hold anything)."""
+    text = repr(value.decode(errors="replace") if isinstance(value, bytes) else value)
+    return f"{type(value).__name__} {text[:40]}{'...' if len(text) > 40 else ''}"
 
 
 def _read_stream(path, f, group: str, fields: dict, complete: bool) -> dict[str, np.ndarray]:
@@ -278,6 +292,10 @@ def _read_stream(path, f, group: str, fields: dict, complete: bool) -> dict[str,
         key = f"{group}/{name}"
         if key not in f:
             raise RecordingError(path, key, f"missing dataset (expected shape [n, {', '.join(map(str, shape))}])")
+        if not isinstance(f[key], h5py.Dataset) or f[key].dtype.kind not in "iuf":
+            # strings, complex numbers or compound records cannot be a pose, a joint or a time
+            got = "a group" if not isinstance(f[key], h5py.Dataset) else f"dtype {f[key].dtype}"
+            raise RecordingError(path, key, f"expected real numbers (float or int), got {got}")
         try:
             data = f[key][()]
         except OSError as e:  # a chunk cut off by truncation
@@ -324,14 +342,16 @@ def _read_camera(path, f, name: str, complete: bool) -> CameraStream:
     for key in ("width", "height", "fx", "fy", "cx", "cy"):
         if key not in g.attrs:
             raise RecordingError(path, f"{group}@{key}", "missing camera attribute (expected a positive number)")
-        intr[key] = float(g.attrs[key])
+        intr[key] = _read_attr(path, g.attrs, key, int if key in ("width", "height") else float, f"{group}@{key}")
         if key in ("width", "height", "fx", "fy") and not intr[key] > 0:
             raise RecordingError(path, f"{group}@{key}", f"got {intr[key]}; expected a positive number")
+        if not np.isfinite(intr[key]):
+            raise RecordingError(path, f"{group}@{key}", f"got {intr[key]}; expected a finite number")
     static = "world_from_camera" in g.attrs
     fields = {"timestamps": (), "jpeg_end": ()} | ({} if static else {"world_from_camera": (4, 4)})
     s = _read_stream(path, f, group, fields, complete)
-    if "jpeg" not in g:
-        raise RecordingError(path, f"{group}/jpeg", "missing dataset (expected the uint8 JPEG byte pool)")
+    if "jpeg" not in g or not isinstance(g["jpeg"], h5py.Dataset) or g["jpeg"].dtype != np.uint8 or g["jpeg"].ndim != 1:
+        raise RecordingError(path, f"{group}/jpeg", "missing or not a 1-D uint8 dataset (expected the JPEG byte pool)")
     jpeg = g["jpeg"][()]
     n = len(s["timestamps"])
     if not complete:  # frames whose bytes did not reach the file before the crash are dropped
@@ -341,13 +361,15 @@ def _read_camera(path, f, name: str, complete: bool) -> CameraStream:
         raise RecordingError(path, f"{group}/jpeg_end", f"expected increasing end offsets within the {len(jpeg)}-byte pool")
     _check_timestamps(path, f"{group}/timestamps", s["timestamps"], 1)
     if static:
-        pose = np.asarray(g.attrs["world_from_camera"], np.float64)
-        if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
-            raise RecordingError(path, f"{group}@world_from_camera", f"expected a finite 4x4 matrix, got shape {pose.shape}")
+        pose = np.asarray(g.attrs["world_from_camera"])
+        if pose.shape != (4, 4) or pose.dtype.kind not in "iuf" or not np.all(np.isfinite(pose)):
+            raise RecordingError(path, f"{group}@world_from_camera",
+                                 f"expected a finite real 4x4 matrix, got {pose.dtype} of shape {pose.shape}")
+        pose = pose.astype(np.float64)
         poses = np.broadcast_to(pose, (n, 4, 4))
     else:
         poses = s["world_from_camera"]
-    spec = CameraSpec(name=name, width=int(intr["width"]), height=int(intr["height"]),
+    spec = CameraSpec(name=name, width=intr["width"], height=intr["height"],
                       fx=intr["fx"], fy=intr["fy"], cx=intr["cx"], cy=intr["cy"],
                       world_from_camera=poses[0] if static else None)
     return CameraStream(spec, s["timestamps"], jpeg, s["jpeg_end"], poses)
@@ -372,9 +394,7 @@ def read_recording(path) -> Recording:
     except OSError as e:
         raise RecordingError(path, "<file>", f"not a readable HDF5 file (truncated or corrupt?): {e}") from e
     with f:
-        if "schema_version" not in f.attrs:
-            raise RecordingError(path, "schema_version", f"missing file attribute (expected {SCHEMA_VERSION})")
-        version = int(f.attrs["schema_version"])
+        version = _read_attr(path, f.attrs, "schema_version", int)
         if version != SCHEMA_VERSION:
             raise RecordingError(path, "schema_version", f"unknown schema version {version}; this reader knows {SCHEMA_VERSION}")
         complete = _read_attr(path, f.attrs, "complete", bool)
@@ -386,11 +406,11 @@ def read_recording(path) -> Recording:
         except json.JSONDecodeError as e:
             raise RecordingError(path, "extra_json", f"not valid JSON ({e}); expected a JSON object") from e
         if "cameras" not in f or not len(f["cameras"]):
-            raise RecordingError(path, "cameras", f"missing stream (expected one group per camera of {CAMERA_NAMES})")
-        unknown = sorted(set(f["cameras"]) - set(CAMERA_NAMES))
+            raise RecordingError(path, "cameras", f"missing stream (expected one group per camera of {CAMERAS})")
+        unknown = sorted(set(f["cameras"]) - set(CAMERAS))
         if unknown:
-            raise RecordingError(path, "cameras", f"unknown camera names {unknown}; expected names from {CAMERA_NAMES}")
-        cameras = {name: _read_camera(path, f, name, complete) for name in CAMERA_NAMES if name in f["cameras"]}
+            raise RecordingError(path, "cameras", f"unknown camera names {unknown}; expected names from {CAMERAS}")
+        cameras = {name: _read_camera(path, f, name, complete) for name in CAMERAS if name in f["cameras"]}
 
         s = _read_stream(path, f, "state", {"timestamps": (), "ee_pos": (3,), "ee_quat": (4,),
                                             "hand_joints": (NUM_HAND_JOINTS,)}, complete)

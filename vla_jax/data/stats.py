@@ -4,7 +4,7 @@ Computed once when the dataset is built; training, evaluation and serving read t
 and checkpoints carry a copy. Normalisers and the hand-joint PCA come from the **train** split
 only (validation must not leak into the model's preprocessing); counts cover both splits.
 
-"proprio_features" are the proprio encoding's standardisation (`vla_jax.models.proprio`): the
+"proprio_features" are the proprio encoding's standardisation (`vla_jax.actions.proprio`): the
 per-feature mean and std of the train frames and of their within-episode increments.
 
 The compact-action statistics pool every step of every action chunk, encoded relative to the
@@ -23,7 +23,7 @@ import numpy as np
 
 from vla_jax.actions.codec import PCA, compact_actions, fit_pca
 from vla_jax.actions.normalize import NormStats
-from vla_jax.models.proprio import fit_feature_stats
+from vla_jax.actions.proprio import fit_feature_stats
 
 # 2: "proprio_features" added (the proprio history as standardised current frame + increments).
 STATS_VERSION = 2

@@ -11,7 +11,8 @@ import dataclasses
 
 import numpy as np
 
-from vla_jax.data.recording import CAMERA_NAMES, CameraSpec, Recorder, RecordingMeta
+from vla_jax.data.recording import CameraSpec, Recorder, RecordingMeta
+from vla_jax.rig import CAMERAS
 
 RATES_HZ = {"camera": 30.0, "state": 100.0, "action": 50.0, "keypoints": 30.0}
 
@@ -65,7 +66,7 @@ def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
 def camera_specs(size: int) -> tuple[CameraSpec, ...]:
     f = float(size)  # ~53 degree field of view
     fixed = {"front": look_at((1.3, 0.1, 0.4), (0.5, 0.1, 0.1)), "top": look_at((0.55, 0.1, 1.2), (0.5, 0.1, 0.1), up=(1, 0, 0))}
-    return tuple(CameraSpec(name, size, size, f, f, size / 2, size / 2, fixed.get(name)) for name in CAMERA_NAMES)
+    return tuple(CameraSpec(name, size, size, f, f, size / 2, size / 2, fixed.get(name)) for name in CAMERAS)
 
 
 def hand_camera_pose(t: float, side: float) -> np.ndarray:
@@ -91,13 +92,15 @@ def sample_times(rate_hz: float, duration_s: float, rng: np.random.Generator, st
 
 def write_synthetic_recording(path, *, seed: int = 0, duration_s: float = 3.0, image_size: int = 32,
                               task: str = "pick", target_cube: int = 0, collaborator: str = "A",
-                              motion: SyntheticMotion = SyntheticMotion(), with_keypoints: bool = True) -> None:
+                              motion: SyntheticMotion = SyntheticMotion(), with_keypoints: bool = True,
+                              outcome: dict | None = None) -> None:
+    """`outcome` goes into extra_json as the simulator's does (e.g. success, success_time)."""
     rng = np.random.default_rng(seed)
     prompt = {"pick": "pick up the {} cube", "pass": "pass the {} cube"}.get(task, task + " {}").format(
         {0: "red", 1: "blue", -1: "indicated"}[target_cube])
     specs = camera_specs(image_size)
     meta = RecordingMeta(task=task, prompt=prompt, target_cube=target_cube, collaborator=collaborator,
-                         cameras=specs, extra={"seed": seed, "synthetic": True})
+                         cameras=specs, extra={"seed": seed, "synthetic": True, **(outcome or {})})
     events = []
     for c, spec in enumerate(specs):
         events += [(t, "frame", (spec.name, c, i)) for i, t in enumerate(sample_times(RATES_HZ["camera"], duration_s, rng))]

@@ -1,7 +1,7 @@
 """Post-processed trajectories: one HDF5 file per trajectory on the fixed-rate grid (docs/DATA.md).
 
 This is the hand-off from post-processing to the dataset builder: every stream sampled at the
-same ticks, the prompt, and the auxiliary labels. T ticks, N cameras (in CAMERA_NAMES order).
+same ticks, the prompt, and the auxiliary labels. T ticks, N cameras (in vla_jax.rig.CAMERAS order).
 """
 
 from __future__ import annotations

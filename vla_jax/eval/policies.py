@@ -22,13 +22,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vla_jax.actions.normalize import normalize
 from vla_jax.actions.codec import ActionCodec
-from vla_jax.serve.policy import StagedPolicy, run_policy
+from vla_jax.actions.normalize import normalize
+from vla_jax.inference.policy import StagedPolicy, run_policy
+from vla_jax.rig import RAW_DIM
 from vla_jax.sim.env import Env, State
 from vla_jax.sim.teleop import Teleop
-
-RAW_DIM = 23
 
 
 class Policy(Protocol):
@@ -125,7 +124,7 @@ class MeanActionPolicy:
 
 class TrainedPolicy:
     """A trained model served the way the model host serves it: a ``StagedPolicy`` (e.g.
-    ``vla_jax.serve.checkpoint_policy.CheckpointPolicy.load(checkpoint_dir)``), whose stages are the
+    ``vla_jax.inference.checkpoint_policy.CheckpointPolicy.load(checkpoint_dir)``), whose stages are the
     training transforms, the network and the checkpoint's action codec and statistics."""
 
     def __init__(self, staged: StagedPolicy, name: str = "trained"):

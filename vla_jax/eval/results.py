@@ -18,12 +18,20 @@ overfitting's A vs B):
     closed_loop/<task>/<C>/success_rate, .../<C>/success_ci_low, .../<C>/success_ci_high
 
 A prefix (the policy's name, for baselines) may stand before ``closed_loop``.
+
+Per-episode outcomes are kept beside the metrics (``write_outcomes``, ``OUTCOMES_FILE``), one CSV
+row per episode: ``task, collaborator, world, success, failure, end_time_s``, where ``world`` is
+the episode's index among its collaborator's worlds. The rollout derives each episode from
+(seed, collaborator, world) alone, so two policies evaluated with the same seed meet the same
+episode in the same row: the pairing the paired tests of ``vla_jax.experiment.statistics`` use.
 """
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import math
+import os
 
 import numpy as np
 
@@ -32,6 +40,8 @@ from vla_jax.sim.tasks import FAILURES
 Z_95 = 1.959963984540054  # the standard normal's 97.5 % quantile
 FAILURE_NAMES = FAILURES[1:]  # FAILURES[0] is "none"
 PER_COLLABORATOR = ("success_rate", "success_ci_low", "success_ci_high")
+OUTCOMES_FILE = "closed_loop_outcomes.csv"  # beside closed_loop.json; not a metrics file
+OUTCOME_COLUMNS = ("task", "collaborator", "world", "success", "failure", "end_time_s")
 
 
 def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
@@ -150,3 +160,36 @@ def format_table(rows: dict[str, dict[str, Summary]]) -> str:
         failures = ", ".join(f"{k} {v}" for k, v in pooled.failures.items() if v) or "none"
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {time} | {failures} |")
     return "\n".join(lines) + "\n"
+
+
+def write_outcomes(path: str | os.PathLike, by_task: dict[str, Outcomes]) -> None:
+    """Every episode's outcome of every task, one CSV row each (the module docstring's columns)."""
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(OUTCOME_COLUMNS)
+        for task, outcomes in by_task.items():
+            worlds: dict[str, int] = {}
+            for i, collaborator in enumerate(outcomes.collaborator.tolist()):
+                world = worlds[collaborator] = worlds.get(collaborator, -1) + 1
+                writer.writerow([task, collaborator, world, int(outcomes.success[i]), FAILURES[int(outcomes.failure[i])],
+                                 repr(float(outcomes.end_time[i]))])
+
+
+def read_outcomes(path: str | os.PathLike) -> dict[str, Outcomes]:
+    """{task: Outcomes} from ``write_outcomes``' file; a bad row is named by line and field."""
+    rows: dict[str, list[tuple]] = {}
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != OUTCOME_COLUMNS:
+            raise ValueError(f"{path}: header {reader.fieldnames}; expected {list(OUTCOME_COLUMNS)}")
+        for line, row in enumerate(reader, 2):
+            try:
+                success = {"0": False, "1": True}[row["success"]]
+                failure = FAILURES.index(row["failure"])
+                rows.setdefault(row["task"], []).append((success, failure, float(row["end_time_s"]), row["collaborator"]))
+            except (KeyError, ValueError) as err:
+                raise ValueError(f"{path}: line {line}: expected success 0/1, failure one of {FAILURES} and a "
+                                 f"numeric end_time_s ({err!r})") from None
+    return {task: Outcomes(np.array([r[0] for r in episodes]), np.array([r[1] for r in episodes]),
+                           np.array([r[2] for r in episodes]), np.array([r[3] for r in episodes]))
+            for task, episodes in rows.items()}

@@ -29,16 +29,15 @@ import jax
 import numpy as np
 import tqdm
 
-from vla_jax.control import planner as rule_planner
-from vla_jax.control.chunking import ChunkBroker
+from vla_jax.control.robot import RobotLoop
 from vla_jax.eval.config import RolloutConfig
-from vla_jax.eval.policies import RAW_DIM, Policy
+from vla_jax.eval.policies import Policy
 from vla_jax.eval.results import Outcomes, flat_metrics, summaries
 from vla_jax.eval.video import tile_views, write_mp4
+from vla_jax.rig import CAMERAS, RAW_DIM
 from vla_jax.sim import tasks
 from vla_jax.sim.env import Env, State, make_env
 from vla_jax.sim.render import SceneRenderer
-from vla_jax.sim.scene import CAMERAS
 
 
 @dataclasses.dataclass(frozen=True)
@@ -103,8 +102,11 @@ class _Clock:
         return out
 
 
-def _rollout(policy: Policy, env: Env, keys: jax.Array, config: RolloutConfig, clock: _Clock, video_stem: str, progress: bool):
-    """Runs one batch of episodes; returns (Outcomes fields, switch times, control steps, videos)."""
+def _rollout(policy: Policy, env: Env, keys: jax.Array, n_real: int, first_world: int, config: RolloutConfig,
+             clock: _Clock, video_stem: str, progress: bool):
+    """Runs one batch of episodes, of which the first ``n_real`` count (the rest pad the batch to
+    its fixed shape) and the first is world ``first_world`` of the collaborator's; returns
+    (Outcomes fields, switch times, control steps, videos) of the real worlds."""
     n_worlds = keys.shape[0]
     dt = env.control_dt
     two_prompts = len(env.task.prompts) > 1
@@ -112,60 +114,65 @@ def _rollout(policy: Policy, env: Env, keys: jax.Array, config: RolloutConfig, c
         raise ValueError(f"RolloutConfig.planner: prompts {config.planner.prompts} differ from task {env.task.name!r}'s {env.task.prompts}")
     state = clock.timed("reset_s", env.reset, keys)
     policy.reset(env, jax.vmap(lambda k: jax.random.fold_in(k, 1))(keys), state)
-    broker = ChunkBroker(config.chunking, n_worlds, policy.chunk, RAW_DIM)
-    plan = rule_planner.initial_state(n_worlds)
-    prompts = [env.task.prompts[0]] * n_worlds
+    # One-prompt tasks keep their prompt; two-prompt tasks take the planner's.
+    robot = RobotLoop(n_worlds, policy.chunk, RAW_DIM, policy.proprio_history, config.chunking, config.planner,
+                      prompt=None if two_prompts else env.task.prompts[0])
     renderer = SceneRenderer(env.model, config.render_size, config.render_size) if policy.cameras or config.videos else None
-    video_worlds = list(range(min(config.videos, n_worlds)))
+    video_worlds = list(range(min(max(config.videos - first_world, 0), n_real)))
     frames = {w: [] for w in video_worlds}
+
+    # Padding worlds are not rendered (rendering is the loop's dearest part): they get the last real
+    # world's images, which keeps the policy's batch shape; their actions are dropped.
+    padded = np.minimum(np.arange(n_worlds), n_real - 1)
+
+    def chunks(history, prompts):
+        images = clock.timed("render_s", render, renderer, env, state, range(n_real), policy.cameras)[padded] if policy.cameras else None
+        observations = {
+            "images": {c: images[:, i] for i, c in enumerate(policy.cameras)} if policy.cameras else {},
+            "proprio": history,
+            "prompt": prompts,
+            "sim": state,
+        }
+        return clock.timed("policy_s", policy, observations)
 
     finished = np.zeros(n_worlds, bool)
     success = np.zeros(n_worlds, bool)
     failure = np.zeros(n_worlds, np.int32)
     end_time = np.zeros(n_worlds)
-    history = np.repeat(np.asarray(state.obs["proprio"], np.float32)[:, None], policy.proprio_history, axis=1)
     n_steps = config.max_steps or int(round(env.task.episode_s / dt))
     step = 0
-    for step in tqdm.trange(n_steps, desc=f"{env.task.name}/{env.identity.name}", disable=not progress, leave=False):
+    desc = f"{env.task.name}/{env.identity.name} worlds {first_world}-{first_world + n_real - 1}"
+    for step in tqdm.trange(n_steps, desc=desc, disable=not progress, leave=False):
         proprio = np.asarray(state.obs["proprio"], np.float32)
-        if step:
-            history = np.concatenate([history[:, 1:], proprio[:, None]], axis=1)
-        if two_prompts:
-            plan, prompts = rule_planner.update(config.planner, plan, *planner_inputs(proprio, np.asarray(state.obs["cube_pos"]), config.grasp_distance))
+        height, grasped = planner_inputs(proprio, np.asarray(state.obs["cube_pos"]), config.grasp_distance)
+        action = robot.step(proprio, height, grasped, chunks)
         if video_worlds:
             views = clock.timed("render_s", render, renderer, env, state, video_worlds, CAMERAS)
             for w, view in zip(video_worlds, views):
-                phase = ("", " pick", " pass")[int(plan.phase[w]) + 1 if two_prompts else 0]
-                frames[w].append(tile_views(view, f"{env.task.name} {env.identity.name} world {w} t={step * dt:.1f}s{phase}"))
-        if broker.needs_chunk(step):
-            images = clock.timed("render_s", render, renderer, env, state, range(n_worlds), policy.cameras) if policy.cameras else None
-            observations = {
-                "images": {c: images[:, i] for i, c in enumerate(policy.cameras)} if policy.cameras else {},
-                "proprio": history,
-                "prompt": list(prompts),
-                "sim": state,
-            }
-            broker.add_chunk(step, clock.timed("policy_s", policy, observations))
-        state = clock.timed("physics_s", env.step, state, broker.action(step))
+                phase = ("", " pick", " pass")[int(robot.planner_state.phase[w]) + 1 if two_prompts else 0]
+                frames[w].append(tile_views(view, f"{env.task.name} {env.identity.name} world {first_world + w} t={step * dt:.1f}s{phase}"))
+        state = clock.timed("physics_s", env.step, state, action)
         done = np.asarray(state.done)
         newly = done & ~finished
         success[newly] = np.asarray(state.success)[newly]
         failure[newly] = np.asarray(state.failure)[newly]
         end_time[newly] = np.asarray(state.obs["time"])[newly]
         finished |= done
-        if finished.all():
+        if finished[:n_real].all():
             break
     # Worlds still running when max_steps cut the rollout short count as timed out.
     failure[~finished] = tasks.TIMED_OUT
     end_time[~finished] = np.asarray(state.obs["time"])[~finished]
+    plan = robot.planner_state
     switch = np.where(plan.switch_step >= 0, plan.switch_step * dt, np.nan) if two_prompts else np.full(n_worlds, np.nan)
     videos = []
     for w in video_worlds:
         outcome = "success" if success[w] else tasks.FAILURES[failure[w]]
-        videos.append(write_mp4(f"{video_stem}_world{w}_{outcome}.mp4", frames[w], 1.0 / dt))
+        videos.append(write_mp4(f"{video_stem}_world{first_world + w}_{outcome}.mp4", frames[w], 1.0 / dt))
     if renderer is not None:
         renderer.close()
-    return success, failure, end_time, switch, step + 1, videos
+    real = slice(0, n_real)
+    return success[real], failure[real], end_time[real], switch[real], step + 1, videos
 
 
 def evaluate(
@@ -184,13 +191,22 @@ def evaluate(
     clock = _Clock()
     parts, switches, videos = [], [], []
     control_steps = 0
+    group = config.world_batch or n_worlds
+    world_steps = 0
     for name in collaborators:
         env = make_env(task, name, engine)
         stem = f"{config.video_dir}/{policy.name}_{task}_{name}" if config.video_dir else ""
-        success, failure, end_time, switch, steps, written = _rollout(policy, env, episode_keys(seed, name, n_worlds), config, clock, stem, progress)
-        parts.append(Outcomes(success, failure, end_time, np.full(n_worlds, name)))
-        switches.append(switch)
-        videos.extend(written)
-        control_steps += steps
-    timing = dict(clock.seconds, control_steps=float(control_steps), world_steps=float(control_steps * n_worlds))
+        keys = episode_keys(seed, name, n_worlds)
+        for first in range(0, n_worlds, group):
+            n_real = min(group, n_worlds - first)
+            # Padding worlds repeat the group's last key: valid episodes, simulated and dropped.
+            batch = keys[np.minimum(np.arange(first, first + group), n_worlds - 1)]
+            success, failure, end_time, switch, steps, written = _rollout(
+                policy, env, batch, n_real, first, config, clock, stem, progress)
+            parts.append(Outcomes(success, failure, end_time, np.full(n_real, name)))
+            switches.append(switch)
+            videos.extend(written)
+            control_steps += steps
+            world_steps += steps * group
+    timing = dict(clock.seconds, control_steps=float(control_steps), world_steps=float(world_steps))
     return EvalResult(task, policy.name, Outcomes.concatenate(parts), np.concatenate(switches), timing, tuple(videos))

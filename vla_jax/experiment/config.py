@@ -11,11 +11,14 @@ from __future__ import annotations
 import dataclasses
 from typing import Literal
 
-from vla_jax.eval.config import ClosedLoopConfig
+from vla_jax.actions.codec import ActionSpaceConfig
+from vla_jax.config.overrides import require
+from vla_jax.data.tokenizer import MAX_PROMPT_LEN
+from vla_jax.eval.config import EvalConfig
 from vla_jax.models.vla import VLAConfig
+from vla_jax.rig import CAMERAS
 from vla_jax.train.config import TrainConfig
-
-CAMERAS = ("hand_left", "hand_right", "front", "top")
+from vla_jax.train.objective import LossConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,53 +26,51 @@ class DataConfig:
     """The simulator dataset a run trains on (generated into `root` if missing) and the loader."""
 
     root: str = "data"
+    # A dataset folder to train on instead of the simulator's (one built by vla_jax.data.build or
+    # imported by vla_jax.data.lerobot); task, collaborators, episodes and seed then describe nothing.
+    dataset: str = ""
     task: str = "pick"  # a simulator task, or several joined by "+" ("pick+pass")
     collaborators: tuple[str, ...] = ("A",)  # the training (and validation) collaborators
     episodes: int = 40  # simulated episodes per training collaborator
     val_fraction: float = 0.2
     seed: int = 0  # simulation and split seed: part of the dataset's identity
+    # DART: std (metres) of the noise on the teleoperator's executed tool position while it
+    # records (labels stay its clean commands; vla_jax.sim.generate); part of the dataset's identity.
+    dart_noise: float = 0.0
     # Collaborators recorded only for evaluation (trainer_overfitting: train on A, test on B).
     heldout_collaborators: tuple[str, ...] = ()
     heldout_episodes: int = 8
     sim_image_size: int = 128  # the simulator renders at this size; the loader resizes to the model's
+    # The resolution the model reads (both ViTs, a multiple of their patch); 0: the size preset's.
+    image_size: int = 0
     cameras: tuple[str, ...] = CAMERAS
     history: int = 2
     chunk: int = 16
-    max_prompt_len: int = 48  # byte-level tokens: the simulator prompts are ~45 characters
+    max_prompt_len: int = MAX_PROMPT_LEN
+    # The prompt's wording (vla_jax.data.prompts): the recorded tacit one (the target shown by
+    # gesture only) or an explicit one naming the cube, applied by the loader.
+    prompt: Literal["tacit", "explicit"] = "tacit"
     workers: int = 2  # simulator processes and loader threads
+    # Follow model.weights (set by `vla_jax.experiment.spec.finalize`, not by hand): the prompt and
+    # image preprocessing (`vla_jax.data.transforms.processor_transform`), "openvla" when the
+    # converted directory has a LLaMA tokenizer.model, and that file's SHA-256, which serving checks.
+    processor: Literal["bytes", "openvla"] = "bytes"
+    tokenizer_sha256: str = ""
 
-
-@dataclasses.dataclass(frozen=True)
-class ActionSpaceConfig:
-    """The paper's action post-processing: "compact" (delta pos, rotvec, PCA) or "identity" (raw 23-D)."""
-
-    kind: Literal["compact", "identity"] = "compact"
-    n_components: int = 4
-    normalization: Literal["bounds", "gaussian"] = "bounds"
-
-
-@dataclasses.dataclass(frozen=True)
-class LossConfig:
-    """Composite loss = action loss + aux_weight * hand-pose auxiliary loss."""
-
-    # "l1": L1 on every action dim. "directional" / "directional_literal": the directional loss
-    # (corrected form / the paper's printed form) on the delta-position and rotation-vector
-    # triples of the compact action, L1 on the PCA dims.
-    action: Literal["l1", "directional", "directional_literal"] = "l1"
-    directional_r: float = 0.1
-    aux_weight: float = 1.0  # 0 disables the hand head (the "-aux" arm)
-    target_loss: Literal["l2", "ce"] = "l2"  # the target-cube term: L2 on softmax (paper) or cross-entropy
-
-
-@dataclasses.dataclass(frozen=True)
-class EvalConfig:
-    """Offline evaluation on the validation trajectories, and closed-loop evaluation in simulated
-    worlds after training (`closed_loop.n_worlds` 0: off; empty tasks/collaborators: the run's
-    own task, and its training plus held-out collaborators; rendered at data.sim_image_size)."""
-
-    max_frames: int = 4096  # frames of each evaluation split scored (all, when fewer)
-    batch_size: int = 64
-    closed_loop: ClosedLoopConfig = ClosedLoopConfig(n_worlds=0)
+    def __post_init__(self):
+        require(self, "root", bool(self.root.strip()), "a folder path")
+        require(self, "task", all(self.task.split("+")), "a task name, or several joined by '+'")
+        for name in ("collaborators", "cameras"):
+            values = getattr(self, name)
+            require(self, name, bool(values) and len(set(values)) == len(values), "distinct names, at least one")
+        require(self, "cameras", set(self.cameras) <= set(CAMERAS), f"names from {CAMERAS}")
+        require(self, "heldout_collaborators", not set(self.heldout_collaborators) & set(self.collaborators),
+                "collaborators not also trained on")
+        require(self, "val_fraction", 0 < self.val_fraction < 1, "a number in (0, 1)")
+        require(self, "seed", self.seed >= 0, "an integer >= 0")
+        for name in ("episodes", "heldout_episodes", "history", "chunk", "max_prompt_len", "workers"):
+            require(self, name, getattr(self, name) >= 1, "an integer >= 1")
+        require(self, "sim_image_size", self.sim_image_size >= 8, "an integer >= 8 (pixels)")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -77,7 +78,7 @@ class RunConfig:
     experiment: str
     arm: str
     seed: int
-    size: Literal["tiny", "small", "paper"]
+    size: Literal["tiny", "small", "study", "paper"]
     data: DataConfig
     actions: ActionSpaceConfig
     loss: LossConfig
@@ -87,3 +88,6 @@ class RunConfig:
     model: VLAConfig
     train: TrainConfig
     eval: EvalConfig
+
+    def __post_init__(self):
+        require(self, "seed", self.seed >= 0, "an integer >= 0")

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
+import json
 import os
 from typing import Sequence
 
 import numpy as np
 
 from vla_jax.experiment import figures
+from vla_jax.experiment.comparison import lead_table
 from vla_jax.experiment.config import RunConfig
 from vla_jax.experiment.results import (
     METRIC_ORDER, collect_runs, load_baselines, metric_columns, summarize, write_results,
@@ -59,12 +62,42 @@ def training_report(experiment: Experiment, labels: Sequence[str], exp_dir: str)
         "`joints_rad` mean absolute hand-joint error) and in the normalised compact space of the "
         "dataset's codec (`compact_*`; `compact_pca_l1` on the PCA hand coordinates), so arms with "
         "and without post-processing compare on the same footing. `aux_loss` is the hand-pose "
-        "auxiliary loss, `keypoint_error` the mean 2-D keypoint distance (normalised image "
-        "coordinates) and `target_accuracy` the target-cube accuracy of the hand head.",
+        "auxiliary loss, the sum of its two terms `aux_keypoints` (keypoint MSE, normalised image "
+        "coordinates) and `aux_target` (the target-cube term); `keypoint_error_px` is the mean 2-D "
+        "keypoint distance in pixels of the recorded images (`keypoint_error_px_<camera>` per "
+        "camera, in results.csv) and `target_accuracy` the target-cube accuracy of the hand head.",
     ]
+    if experiment.kind == "overfitting":
+        notes += _collaborator_notes(collect_runs(exp_dir, labels))
     write_results(exp_dir, experiment.name, experiment.description, labels, notes,
-                  [os.path.relpath(p, exp_dir) for p in paths])
+                  [os.path.relpath(p, exp_dir) for p in paths], lead_table(collect_runs(exp_dir, labels), labels))
     return os.path.join(exp_dir, "results.md")
+
+
+def collaborator_differences(trained: Sequence[str], heldout: str) -> str:
+    """How a held-out simulated collaborator differs from the trained ones by construction
+    (`vla_jax.sim.collaborator.IDENTITIES`): every field whose value is not one of theirs."""
+    from vla_jax.sim.collaborator import IDENTITIES  # imported here: the simulator pulls in JAX
+
+    other, seen = IDENTITIES[heldout], [IDENTITIES[name] for name in trained]
+    fields = [f.name for f in dataclasses.fields(other) if f.name != "name"]
+    changed = [f"{field} {getattr(other, field)} (trained: {', '.join(str(getattr(i, field)) for i in seen)})"
+               for field in fields if all(getattr(other, field) != getattr(i, field) for i in seen)]
+    return (f"Collaborator {heldout} differs from {' + '.join(trained)} by construction in: "
+            + ("; ".join(changed) if changed else "nothing") + ".")
+
+
+def _collaborator_notes(records) -> list[str]:
+    """One line per (training collaborators, held-out collaborator) of the runs, from their configs."""
+    pairs = {}
+    for record in records:
+        with open(os.path.join(record.run_dir, "config.json"), encoding="utf-8") as f:
+            data = json.load(f)["data"]
+        for heldout in data["heldout_collaborators"]:
+            pairs[(tuple(data["collaborators"]), heldout)] = None
+    return ["The held-out collaborators are unlike the trained ones by design, so a gap on them "
+            "measures generalisation across these differences:"] + [
+        f"- {collaborator_differences(trained, heldout)}" for trained, heldout in pairs]
 
 
 def _overfitting_figure(experiment, labels, exp_dir, fig_dir) -> str:
@@ -74,7 +107,8 @@ def _overfitting_figure(experiment, labels, exp_dir, fig_dir) -> str:
         records = read_metrics(record.run_dir)
         for split in sorted({r["split"] for r in records if r["split"] != "train"}):
             curves.setdefault(split, []).append([r for r in records if r["split"] == split])
-    keys = _curve_keys(curves, ("aux_loss", "keypoint_error", "target_accuracy", "position_m"))
+    keys = _curve_keys(curves, ("aux_loss", "aux_keypoints", "aux_target", "keypoint_error_px", "target_accuracy",
+                                "position_m"))
     return figures.plot_curves(curves, keys, os.path.join(fig_dir, "trainer_overfitting.png"),
                                f"{experiment.name}: evaluation during training, per collaborator",
                                log_scale=False)

@@ -22,6 +22,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from vla_jax.atomic import write_json
+
 EVALUATION_DIR = "evaluation"
 BASELINES_FILE = "baselines.json"
 
@@ -29,7 +31,7 @@ BASELINES_FILE = "baselines.json"
 METRIC_ORDER = (
     "position_m", "rotation_rad", "joints_rad",
     "compact_l1", "compact_l2", "compact_pca_l1",
-    "aux_loss", "keypoint_error", "target_accuracy",
+    "aux_loss", "aux_keypoints", "aux_target", "keypoint_error_px", "target_accuracy",
 )
 
 
@@ -76,8 +78,7 @@ def write_evaluation(run_directory: str, name: str, metrics: Mapping[str, float]
     directory = os.path.join(run_directory, EVALUATION_DIR)
     os.makedirs(directory, exist_ok=True)
     path = os.path.join(directory, f"{name}.json")
-    with open(path, "w", encoding="utf-8") as f:
-        json.dump({k: float(v) for k, v in metrics.items()}, f, indent=1, sort_keys=True)
+    write_json(path, {k: float(v) for k, v in metrics.items()}, indent=1, sort_keys=True)
     return path
 
 
@@ -155,8 +156,8 @@ def load_baselines(exp_dir: str) -> dict[str, dict[str, float]]:
 
 def save_baselines(exp_dir: str, baselines: Mapping[str, Mapping[str, float]]) -> None:
     os.makedirs(exp_dir, exist_ok=True)
-    with open(os.path.join(exp_dir, BASELINES_FILE), "w", encoding="utf-8") as f:
-        json.dump({k: {m: float(v) for m, v in d.items()} for k, d in baselines.items()}, f, indent=1)
+    write_json(os.path.join(exp_dir, BASELINES_FILE),
+               {k: {m: float(v) for m, v in d.items()} for k, d in baselines.items()}, indent=1)
 
 
 def write_results(
@@ -166,8 +167,11 @@ def write_results(
     arms: Sequence[str],
     notes: Sequence[str] = (),
     figures: Sequence[str] = (),
+    lead: Sequence[str] = (),
 ) -> dict[str, dict[str, Summary]]:
-    """Writes `results.md` and `results.csv` for the arms' evaluated runs and the baselines."""
+    """Writes `results.md` and `results.csv` for the arms' evaluated runs and the baselines;
+    `lead` (markdown lines, `vla_jax.experiment.comparison.lead_table`) opens results.md, above
+    the table of every metric."""
     summaries = summarize(collect_runs(exp_dir, arms))
     if not summaries:
         raise FileNotFoundError(f"{exp_dir}: no evaluated runs of arms {list(arms)}")
@@ -176,6 +180,8 @@ def write_results(
     seeds = sorted({s.n for metrics in summaries.values() for s in metrics.values()})
 
     lines = [f"# {title}", "", description, ""]
+    if lead:
+        lines += list(lead) + ["", "## Every metric", "", "The same runs' every column (also in results.csv):", ""]
     lines.append("| run | seeds | " + " | ".join(_header(m) for m in columns) + " |")
     lines.append("|---|---|" + "---|" * len(columns))
     for arm, metrics in summaries.items():

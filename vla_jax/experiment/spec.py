@@ -9,15 +9,22 @@ key and value is type-checked the same way.
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Any, Callable, Iterable, Literal, Mapping
 
+from vla_jax.actions.codec import ActionSpaceConfig
 from vla_jax.config.overrides import ConfigError, apply_overrides
 from vla_jax.config.registry import Registry
-from vla_jax.experiment.config import ActionSpaceConfig, DataConfig, EvalConfig, LossConfig, RunConfig
+from vla_jax.data.tokenizer import TOKENIZER_FILE, file_sha256
+from vla_jax.eval.config import EvalConfig
+from vla_jax.experiment.config import DataConfig, RunConfig
 from vla_jax.models import sizes as model_sizes
 from vla_jax.train.config import TrainConfig
+from vla_jax.train.objective import LossConfig
+from vla_jax.weights.architecture import with_architecture
 
 Overrides = Mapping[str, Any]
+DEFAULT_SIZE = "small"  # an experiment's size preset unless it names another
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,15 +55,16 @@ class Experiment:
     # "action_space": no training, the dataset's action-space analysis.
     kind: Literal["ablation", "overfitting", "action_space"]
     arms: tuple[str, ...] = ("full",)
-    size: str = "small"
+    size: str = DEFAULT_SIZE
     seeds: int = 1
     overrides: Overrides = dataclasses.field(default_factory=dict)
     # Sweeps as data next to the experiment: a function yielding override dicts, one run each.
     sweep: Callable[[], Iterable[Overrides]] | None = None
 
 
-# Model fields that follow other sections (set those instead); see `finalize`.
-DERIVED_MODEL_KEYS = ("model.chunk", "model.proprio_history", "model.action_dim")
+# Fields that follow other sections (set those instead); see `finalize`.
+DERIVED_KEYS = ("model.chunk", "model.proprio_history", "model.action_dim", "data.processor", "data.tokenizer_sha256")
+RANDOM_WEIGHTS = "random"
 
 
 def default_run_config(experiment: str, arm: str, seed: int, size: SizePreset) -> RunConfig:
@@ -73,12 +81,29 @@ def action_dim(actions: ActionSpaceConfig) -> int:
 
 
 def finalize(config: RunConfig) -> RunConfig:
-    """Makes the model agree with the data and action space it is trained on."""
+    """Makes the model agree with the data and action space it is trained on and, with
+    `model.weights=DIR`, with the converted directory: its architecture (model_config.json) and,
+    where it has a LLaMA tokenizer.model, OpenVLA's processor with that file's hash."""
+    model = config.model
+    if config.data.image_size:
+        # Both towers read the same grid (VLAConfig checks it), so they change together.
+        model = dataclasses.replace(model, siglip=dataclasses.replace(model.siglip, image_size=config.data.image_size),
+                                    dino=dataclasses.replace(model.dino, image_size=config.data.image_size))
     model = dataclasses.replace(
-        config.model, chunk=config.data.chunk, proprio_history=config.data.history,
+        model, chunk=config.data.chunk, proprio_history=config.data.history,
         action_dim=action_dim(config.actions),
     )
-    return dataclasses.replace(config, model=model)
+    data = config.data
+    if model.weights not in ("", RANDOM_WEIGHTS):
+        weights = os.path.abspath(model.weights)
+        try:
+            model = with_architecture(dataclasses.replace(model, weights=weights), weights)
+        except (OSError, ValueError) as err:
+            raise ConfigError(f"model.weights: {err}") from None
+        tokenizer = os.path.join(weights, TOKENIZER_FILE)
+        if os.path.isfile(tokenizer):
+            data = dataclasses.replace(data, processor="openvla", tokenizer_sha256=file_sha256(tokenizer))
+    return dataclasses.replace(config, model=model, data=data)
 
 
 def resolve_run_config(
@@ -90,11 +115,11 @@ def resolve_run_config(
     user: Overrides = {},
 ) -> RunConfig:
     """The config of one run (see the module docstring for the layering)."""
-    derived = [k for layer in (sweep_point, user) for k in layer if k in DERIVED_MODEL_KEYS]
+    derived = [k for layer in (sweep_point, user) for k in layer if k in DERIVED_KEYS]
     if derived:
         raise ConfigError(
-            f"config key '{derived[0]}' follows data.chunk, data.history and the action space; "
-            "set those instead"
+            f"config key '{derived[0]}' follows data.chunk, data.history, the action space and "
+            "model.weights; set those instead"
         )
     config = default_run_config(experiment.name, arm.name, seed, size)
     for layer, overrides in (
@@ -120,7 +145,8 @@ def validate(config: RunConfig) -> RunConfig:
             f"{config.actions.kind!r}"
         )
     if config.train.batch_size % config.train.accum_steps:
-        raise ConfigError("train.batch_size must be a multiple of train.accum_steps")
+        raise ConfigError(f"config key 'train.batch_size': {config.train.batch_size} is not allowed (expected a "
+                          f"multiple of train.accum_steps={config.train.accum_steps})")
     return config
 
 

@@ -51,7 +51,7 @@ class FusedFiLM(nn.Module):
     beta), the serving layout `fuse_film` builds (one matrix product and two argument buffers
     instead of 2 x depth of each). Its parameters are an nn.Dense's (`kernel` [C, depth x 2 x D],
     `bias`); a ViT holds it as its `film` submodule, and serving runs it on its own, once per
-    prompt (`vla_jax.models.inference`)."""
+    prompt (`vla_jax.inference.predict`)."""
 
     depth: int
     width: int

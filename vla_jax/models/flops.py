@@ -25,11 +25,10 @@ is not counted: these are *model* FLOPs, the numerator of model FLOPs utilisatio
 from __future__ import annotations
 
 import dataclasses
-
-from vla_jax.models.heads import NUM_KEYPOINTS, NUM_TARGETS
-from vla_jax.models.proprio import PROPRIO_FEATURES
-from vla_jax.models.vla import VLAConfig
+from vla_jax.actions.proprio import PROPRIO_FEATURES
 from vla_jax.models.vit import ViTConfig
+from vla_jax.models.vla import VLAConfig
+from vla_jax.rig import NUM_KEYPOINTS, NUM_TARGETS
 
 
 @dataclasses.dataclass(frozen=True)

@@ -19,8 +19,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
-NUM_KEYPOINTS = 21
-NUM_TARGETS = 2
+from vla_jax.rig import NUM_KEYPOINTS, NUM_TARGETS
 
 
 def _norm(x: jax.Array, name: str) -> jax.Array:

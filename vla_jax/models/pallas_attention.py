@@ -38,8 +38,8 @@ _MASKED = -1e30
 class Tiling:
     """Tile sizes and Triton launch parameters (powers of 2; `block_q` >= 16 for the GPU's dot).
     The defaults were measured at the `paper` size's 706 tokens on an H100: 128 x 128 with 8 warps,
-    the fastest kernel alone (46.7 against 48.8 us, call 24), was no faster in the model (19.88
-    against 19.67 / 19.72 ms a 2-image call, call 25; docs/PERFORMANCE.md)."""
+    the fastest kernel alone (46.7 against 48.8 us), was no faster in the model (19.88 against
+    19.67 ms a 2-image call)."""
 
     block_q: int = 64
     block_k: int = 64

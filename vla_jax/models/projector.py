@@ -30,7 +30,7 @@ class VisionProjector(nn.Module):
 
 
 class ProprioProjector(nn.Module):
-    """OFT's proprio projector: the history's features [B, H, F] (`vla_jax.models.proprio.proprio_features`) flattened -> D -> D with GELU, one token [B, 1, D].
+    """OFT's proprio projector: the history's features [B, H, F] (`vla_jax.actions.proprio.proprio_features`) flattened -> D -> D with GELU, one token [B, 1, D].
 
     Trained in full (not through LoRA): it has no pretrained weights.
     """

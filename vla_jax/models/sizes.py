@@ -16,8 +16,8 @@ embedding's gradient ~1.5x. `small` was sized so that step stays near 0.2 s on t
 from __future__ import annotations
 
 import dataclasses
-import difflib
 
+from vla_jax.config.registry import Registry
 from vla_jax.models.llama import LlamaConfig
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.vit import ViTConfig
@@ -38,29 +38,25 @@ def _siglip(width, depth, heads, mlp, patch, image):
                      class_token=False, registers=0, layer_scale=False, activation="gelu_tanh")
 
 
-SIZES = {
-    "tiny": VLAConfig(
+# The architectures the size presets of configs/sizes.py (the one registry of `--size`) build.
+ARCHITECTURES: Registry[VLAConfig] = Registry("model size")
+ARCHITECTURES.register("tiny", VLAConfig(
         siglip=_siglip(32, 2, 2, 64, 8, 16),
         dino=_dino(32, 2, 2, 64, 8, 16),
         llm=LlamaConfig(vocab_size=SCRATCH_VOCAB, width=64, depth=2, heads=4, kv_heads=2, mlp_dim=128),
-        lora=SCRATCH, chunk=4, action_dim=10, head_hidden=32),
-    "small": VLAConfig(
+        lora=SCRATCH, chunk=4, action_dim=10, head_hidden=32))
+ARCHITECTURES.register("small", VLAConfig(
         siglip=_siglip(64, 3, 2, 128, 8, 32),
         dino=_dino(64, 3, 2, 128, 8, 32),
         llm=LlamaConfig(vocab_size=SCRATCH_VOCAB, width=64, depth=2, heads=4, kv_heads=2, mlp_dim=128),
-        lora=SCRATCH, chunk=16, action_dim=10, head_hidden=64),
-    "paper": VLAConfig(
+        lora=SCRATCH, chunk=16, action_dim=10, head_hidden=64))
+ARCHITECTURES.register("paper", VLAConfig(
         siglip=_siglip(1152, 27, 16, 4304, 14, 224),
         dino=_dino(1024, 24, 16, 4096, 14, 224),
         llm=LlamaConfig(vocab_size=LLAMA_VOCAB, width=4096, depth=32, heads=32, kv_heads=32, mlp_dim=11008),
-        chunk=16, action_dim=10, head_hidden=1024, dtype="bfloat16"),
-}
+        chunk=16, action_dim=10, head_hidden=1024, dtype="bfloat16"))
 
 
 def get_config(name: str, **changes) -> VLAConfig:
     """The named size, with top-level VLAConfig fields replaced (e.g. action_dim=23, chunk=8)."""
-    if name not in SIZES:
-        close = difflib.get_close_matches(name, SIZES, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise KeyError(f"unknown model size {name!r} (known: {', '.join(SIZES)}){hint}")
-    return dataclasses.replace(SIZES[name], **changes)
+    return dataclasses.replace(ARCHITECTURES.get(name), **changes)

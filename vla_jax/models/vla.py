@@ -11,7 +11,7 @@ masked out as a key. Positions count only real tokens, so padding never shifts a
 and a prompt means the same whatever the batch's padded length. The prompt `tokens` carry no BOS:
 the model adds `config.bos_id` itself.
 
-The proprio history enters through `vla_jax.models.proprio` (the current frame and its increments,
+The proprio history enters through `vla_jax.actions.proprio` (the current frame and its increments,
 standardised with the dataset's statistics). Those statistics live in the config
 (`proprio_norm`, built by `ProprioNorm.from_stats`): the batch carries raw proprio, as
 docs/ARCHITECTURE.md says, and a checkpoint's config then holds exactly the statistics the model
@@ -32,14 +32,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vla_jax.actions.proprio import IDENTITY_PROPRIO_NORM, ProprioNorm, proprio_features
 from vla_jax.models.film import prompt_condition
 from vla_jax.models.heads import ActionHead, HandHead
 from vla_jax.models.llama import Llama, LlamaConfig
 from vla_jax.models.lora import LoRAConfig
 from vla_jax.models.masking import AttentionMask
 from vla_jax.models.projector import ProprioProjector, VisionProjector
-from vla_jax.models.proprio import IDENTITY_PROPRIO_NORM, PROPRIO_DIM, ProprioNorm, proprio_features
 from vla_jax.models.vit import ViT, ViTConfig
+from vla_jax.rig import RAW_DIM
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,6 +57,11 @@ class VLAConfig:
     head_hidden: int = 1024
     bos_id: int = 1
     dtype: str = "float32"  # activation dtype; norms and softmax run in float32 regardless
+    # Where a run's base parameters come from (the model never reads it): "" initialised (the
+    # sizes trained from scratch), "random" initialised on purpose (benchmarks at the paper size),
+    # or a converted directory (`python -m vla_jax.weights.convert`, `vla_jax.weights.pretrained`),
+    # which then also fixes the architecture (`vla_jax.weights.architecture`).
+    weights: str = ""
 
     def __post_init__(self):
         if self.siglip.image_size != self.dino.image_size or self.siglip.num_patches != self.dino.num_patches:
@@ -70,8 +76,16 @@ class VLAConfig:
     def num_action_tokens(self) -> int:
         return self.chunk * self.action_dim
 
+    def camera_tokens(self, num_images: int) -> slice:
+        """Where the cameras' patch tokens sit in the sequence: right after BOS."""
+        return slice(1, 1 + num_images * self.siglip.num_patches)
+
+    def prefix_length(self, num_images: int) -> int:
+        """The tokens before the prompt: BOS, the cameras' patches, the proprio token."""
+        return self.camera_tokens(num_images).stop + 1
+
     def sequence_length(self, num_images: int, prompt_length: int) -> int:
-        return 1 + num_images * self.siglip.num_patches + 1 + prompt_length + self.num_action_tokens
+        return self.prefix_length(num_images) + prompt_length + self.num_action_tokens
 
 
 def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_tokens: int) -> tuple[jax.Array, AttentionMask]:
@@ -87,7 +101,7 @@ def attention_layout(token_mask: jax.Array, prefix_length: int, num_action_token
 
 class VLA(nn.Module):
     """The model. `__call__` runs it whole; its stages are methods of their own, so serving can
-    compile them apart (`vla_jax.models.inference`): `film_condition` (the prompt -> FiLM's
+    compile them apart (`vla_jax.inference.predict`): `film_condition` (the prompt -> FiLM's
     condition), `encode` (images -> the projected patch tokens) and `decode` (patch tokens, prompt
     and proprio -> the heads' outputs)."""
 
@@ -148,7 +162,7 @@ class VLA(nn.Module):
         bos = self.llm.embed(jnp.full((b, 1), cfg.bos_id, jnp.int32))
         actions_in = jnp.zeros((b, cfg.num_action_tokens, cfg.llm.width), dtype)
         sequence = jnp.concatenate([bos, patches, proprio_tokens.astype(dtype), self.llm.embed(tokens), actions_in], axis=1)
-        positions, mask = attention_layout(token_mask, 1 + n * p + 1, cfg.num_action_tokens)
+        positions, mask = attention_layout(token_mask, cfg.prefix_length(n), cfg.num_action_tokens)
         hidden = self.llm(sequence, positions, mask)
         action_hidden = hidden[:, -cfg.num_action_tokens:]
         outputs = {"actions": self.action_head(action_hidden)}
@@ -157,7 +171,7 @@ class VLA(nn.Module):
             "llm/action_hidden": action_hidden,
         }
         if hand_head:
-            camera_hidden = jnp.mean(hidden[:, 1:1 + n * p].reshape(b, n, p, -1).astype(jnp.float32), axis=2)
+            camera_hidden = jnp.mean(hidden[:, cfg.camera_tokens(n)].reshape(b, n, p, -1).astype(jnp.float32), axis=2)
             keypoints, target_logits = self.hand_head(camera_hidden.astype(dtype), action_hidden)
             outputs |= {"hand_keypoints": keypoints, "target_logits": target_logits}
         return outputs, aux
@@ -179,8 +193,7 @@ def example_batch(config: VLAConfig, batch_size: int = 1, num_images: int = 1, p
         "pixels_siglip": pixels, "pixels_dino": pixels,
         "tokens": np.zeros((batch_size, prompt_length), np.int32),
         "token_mask": np.ones((batch_size, prompt_length), bool),
-        "proprio": np.zeros((batch_size, h, PROPRIO_DIM), np.float32),
-        "proprio_pad": np.zeros((batch_size, h), bool),
+        "proprio": np.zeros((batch_size, h, RAW_DIM), np.float32),
     }
 
 

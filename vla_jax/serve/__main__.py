@@ -14,9 +14,10 @@ import asyncio
 import ipaddress
 import logging
 import signal
+import sys
 
-from vla_jax.config.overrides import apply_overrides, parse_assignments
-from vla_jax.serve.checkpoint_policy import CheckpointPolicy
+from vla_jax.config.overrides import ConfigError, apply_overrides, parse_assignments
+from vla_jax.inference.checkpoint_policy import CheckpointPolicy
 from vla_jax.serve.server import PolicyServer, ServerLimits
 
 log = logging.getLogger("vla_jax.serve")
@@ -36,7 +37,7 @@ async def _serve(server: PolicyServer) -> None:
     await server.run()
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m vla_jax.serve", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="a training run's checkpoint directory")
@@ -49,13 +50,22 @@ def main(argv: list[str] | None = None) -> None:
     # force: absl (imported by orbax) installs a root handler first, which would swallow INFO lines
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
 
-    limits = apply_overrides(ServerLimits(), parse_assignments(args.overrides))
+    try:  # ServerLimits' own range checks raise ValueError, the override machinery ConfigError
+        limits = apply_overrides(ServerLimits(), parse_assignments(args.overrides))
+    except (ConfigError, ValueError) as err:
+        print(f"error: --set: {err}", file=sys.stderr)
+        return 2
     if not _is_loopback(args.host):
         log.warning("binding to %s: the protocol has no authentication; expose it only on a trusted network", args.host)
-    policy = CheckpointPolicy.load(args.checkpoint, step=args.step)
+    try:
+        policy = CheckpointPolicy.load(args.checkpoint, step=args.step)
+    except (OSError, ValueError) as err:  # a wrong directory, tokenizer or checkpoint: one line, no traceback
+        print(f"error: --checkpoint: {err}", file=sys.stderr)
+        return 1
     log.info("loaded %s (%d parameters) from %s", policy.spec.model_size, policy.spec.n_params, args.checkpoint)
     asyncio.run(_serve(PolicyServer(policy, limits, args.host, args.port)))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

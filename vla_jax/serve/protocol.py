@@ -1,27 +1,37 @@
-"""Wire protocol between the robot interface and the model host: msgpack maps over WebSocket.
+"""Wire protocol between the robot interface and the model host: openpi's, msgpack over WebSocket.
+
+This is the protocol of openpi's `WebsocketClientPolicy` (the `openpi-client` package), so that
+client drives our server unchanged, and our own client (`vla_jax.serve.client`) speaks it too:
+
+1. On connect the server sends one binary frame: the metadata map (the `PolicySpec` fields,
+   `"protocol"`, `"limits"` and `"observation_spec"`: each key the server reads ->
+   `{"shape": [...], "dtype": "..."}`, the prompt with dtype "str"), so a client can build a
+   valid observation from it alone.
+2. The client sends the bare observation map; the server answers `{"actions": float32 [K, A],
+   "server_timing": {stage: ms}, "batch_worlds": int}`.
+3. A request the server rejects (or a policy failure) is answered with a text frame
+   `"<code>: <message>"` (openpi's client raises it as RuntimeError("Error in inference server:
+   ...")); the connection stays open. The codes are the ``ERROR_*`` constants below. A message
+   larger than the server's limit closes the connection with code 1009; a client over the limit
+   gets the error frame and code 1013.
+
+Observation keys (a camera's name in ``IMAGE_KEY``; `docs/ARCHITECTURE.md` has the table):
+
+    observation/<camera>_image   uint8 [h, w, 3], any resolution (resized by the training transform)
+    observation/state            float32 [H, 23] raw proprio history, oldest first
+    prompt                       str
+
+Batching over worlds is optional: a leading W axis on every array (`[W, h, w, 3]`, `[W, H, 23]`)
+and a prompt that is a string or a list of W strings; the actions are then `[W, K, A]`.
 
 numpy + msgpack only (the robot computer imports this without JAX). Nothing is ever pickled: the
-only non-msgpack value is a numpy array, sent as an explicit map
+only non-msgpack value is a numpy array, sent as openpi's msgpack_numpy map
 
-    {"__ndarray__": 1, "dtype": "float32", "shape": [W, H, 23], "data": <little-endian C-order bytes>}
+    {b"__ndarray__": True, b"data": <C-order bytes>, b"dtype": dtype.str such as "<f4", b"shape": [...]}
 
-with the dtype from a whitelist, and the byte count checked against dtype x shape on receipt.
-
-Messages (every one a msgpack map with a "type"):
-
-    request                                        reply
-    {"type": "health"}                             {"type": "health", "status": "ok", "uptime_s", "served"}
-    {"type": "metadata"}                           {"type": "metadata", **PolicySpec fields, "limits": {...}}
-    {"type": "infer", "id": int,                   {"type": "actions", "id", "actions": float32 [W, K, 23],
-     "observation": {                               "timing": {"receive_ms", "queue_ms", "preprocess_ms",
-       "images": {camera: uint8 [W, h, w, 3]},                 "model_ms", "decode_ms", "server_ms"}}
-       "proprio": float32 [W, H, 23],
-       "prompt": str or [W] str}}
-    anything invalid                               {"type": "error", "id" (if known), "error": code, "message"}
-
-Error codes are the ``ERROR_*`` constants below. A message larger than the server's limit cannot be
-read at all: the server closes that connection with WebSocket code 1009 and a reason naming the
-limit (the client raises it as a ServerError).
+The decoder also takes the same map with str keys and dtype names ("float32"), for msgpack
+libraries without bytes keys; either way the dtype comes from a whitelist and the byte count is
+checked against dtype x shape on receipt.
 """
 
 from __future__ import annotations
@@ -33,13 +43,31 @@ from typing import Any
 import msgpack
 import numpy as np
 
-PROTOCOL_VERSION = 1
+from vla_jax.inference.policy import PolicySpec
+
+PROTOCOL_VERSION = 2
 ARRAY_TAG = "__ndarray__"
+ARRAY_FIELDS = frozenset({ARRAY_TAG, "data", "dtype", "shape"})
 ARRAY_DTYPES = frozenset({"bool", "uint8", "int32", "int64", "float16", "float32", "float64"})
+# every spelling a whitelisted dtype arrives in -> the dtype of its bytes on the wire: the name
+# (little-endian, as our encoder writes) and `dtype.str` in either byte order (openpi's encoder)
+_WIRE_DTYPES = {
+    spelling: wire
+    for name in ARRAY_DTYPES
+    for spelling, wire in (
+        (name, np.dtype(name).newbyteorder("<")),
+        (np.dtype(name).newbyteorder("<").str, np.dtype(name).newbyteorder("<")),
+        (np.dtype(name).newbyteorder(">").str, np.dtype(name).newbyteorder(">")),
+    )
+}
+
+IMAGE_KEY = "observation/{camera}_image"
+STATE_KEY = "observation/state"
+PROMPT_KEY = "prompt"
 
 ERROR_MALFORMED = "malformed_message"  # not msgpack, not a map, or a broken array encoding
-ERROR_BAD_REQUEST = "bad_request"  # unknown type, missing or unexpected key
-ERROR_BAD_OBSERVATION = "bad_observation"  # wrong camera set, shape, dtype, non-finite values, prompt
+ERROR_BAD_REQUEST = "bad_request"  # a missing or unexpected key
+ERROR_BAD_OBSERVATION = "bad_observation"  # wrong shape, dtype, non-finite values, prompt
 ERROR_BUSY = "server_busy"  # too many clients connected
 ERROR_TIMEOUT = "timeout"  # inference took longer than the server allows
 ERROR_INTERNAL = "internal_error"  # the policy raised; the server keeps serving
@@ -56,36 +84,49 @@ class ProtocolError(ValueError):
         self.message = message
 
 
+def error_text(code: str, message: str) -> str:
+    """The text frame of an error reply."""
+    return f"{code}: {message}"
+
+
+def parse_error_text(text: str) -> tuple[str, str]:
+    """(code, message) of an error frame; a frame without a known code is an internal error."""
+    code, sep, message = text.partition(": ")
+    known = (ERROR_MALFORMED, ERROR_BAD_REQUEST, ERROR_BAD_OBSERVATION, ERROR_BUSY, ERROR_TIMEOUT, ERROR_INTERNAL)
+    return (code, message) if sep and code in known else (ERROR_INTERNAL, text)
+
+
 def _encode_value(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         if value.dtype.name not in ARRAY_DTYPES:
             raise TypeError(f"protocol: array dtype {value.dtype} is not one of {sorted(ARRAY_DTYPES)}")
         little = np.ascontiguousarray(value, dtype=value.dtype.newbyteorder("<"))
-        return {ARRAY_TAG: 1, "dtype": value.dtype.name, "shape": list(value.shape), "data": little.tobytes()}
+        return {b"__ndarray__": True, b"data": little.tobytes(), b"dtype": little.dtype.str, b"shape": list(value.shape)}
     if isinstance(value, np.generic):
         return value.item()
     raise TypeError(f"protocol: cannot encode {type(value).__name__}; send numpy arrays, numbers, strings, lists, maps")
 
 
 def _decode_array(obj: dict) -> Any:
-    if ARRAY_TAG not in obj:
+    fields = {k.decode("utf-8", "replace") if isinstance(k, bytes) else k: v for k, v in obj.items()}
+    if ARRAY_TAG not in fields:
         return obj
-    if set(obj) != {ARRAY_TAG, "dtype", "shape", "data"}:
-        raise ProtocolError(ERROR_MALFORMED, f"array encoding must have keys dtype, shape, data; got {sorted(obj)}")
-    dtype, shape, data = obj["dtype"], obj["shape"], obj["data"]
-    if dtype not in ARRAY_DTYPES:
+    if set(fields) != ARRAY_FIELDS:
+        raise ProtocolError(ERROR_MALFORMED, f"array encoding must have keys dtype, shape, data; got {sorted(fields)}")
+    dtype, shape, data = fields["dtype"], fields["shape"], fields["data"]
+    if not isinstance(dtype, str) or dtype not in _WIRE_DTYPES:
         raise ProtocolError(ERROR_MALFORMED, f"array dtype {dtype!r} is not one of {sorted(ARRAY_DTYPES)}")
     if not isinstance(shape, list) or not all(isinstance(d, int) and d >= 0 for d in shape):
         raise ProtocolError(ERROR_MALFORMED, f"array shape must be a list of non-negative ints, got {shape!r}")
     if not isinstance(data, bytes):
         raise ProtocolError(ERROR_MALFORMED, "array data must be msgpack bin bytes")
-    np_dtype = np.dtype(dtype).newbyteorder("<")
-    expected = math.prod(shape) * np_dtype.itemsize
+    wire_dtype = _WIRE_DTYPES[dtype]
+    expected = math.prod(shape) * wire_dtype.itemsize
     if len(data) != expected:
         raise ProtocolError(
             ERROR_MALFORMED, f"array of dtype {dtype} and shape {shape} needs {expected} bytes, got {len(data)}"
         )
-    return np.frombuffer(data, dtype=np_dtype).reshape(shape).astype(np.dtype(dtype), copy=False)
+    return np.frombuffer(data, dtype=wire_dtype).reshape(shape).astype(wire_dtype.newbyteorder("="), copy=False)
 
 
 def pack(message: dict) -> bytes:
@@ -108,113 +149,89 @@ def unpack(data: bytes | str) -> dict:
     return message
 
 
-def error_reply(code: str, message: str, request_id: Any = None) -> dict:
-    reply = {"type": "error", "error": code, "message": message}
-    if request_id is not None:
-        reply["id"] = request_id
-    return reply
+def parse_spec(message: dict) -> PolicySpec:
+    """The PolicySpec of a metadata message."""
+    names = [f.name for f in dataclasses.fields(PolicySpec)]
+    missing = [n for n in names if n not in message]
+    if missing:
+        raise ProtocolError(ERROR_BAD_REQUEST, f"metadata message lacks {missing}")
+    values = {n: message[n] for n in names}
+    return PolicySpec(**{**values, "cameras": tuple(values["cameras"]), "prompts": tuple(values["prompts"])})
 
 
-@dataclasses.dataclass(frozen=True)
-class PolicySpec:
-    """What a served policy expects and returns; sent as the metadata message.
+def image_keys(spec: PolicySpec) -> dict[str, str]:
+    """camera -> its observation key."""
+    return {camera: IMAGE_KEY.format(camera=camera) for camera in spec.cameras}
+
+
+def observation_spec(spec: PolicySpec) -> dict[str, dict]:
+    """Each observation key -> {"shape", "dtype"} of one world (a leading W axis is optional).
 
     image_size is the model's input resolution R: images of any size are resized to R x R by the
     training transform on the server.
     """
-
-    cameras: tuple[str, ...]
-    image_size: int
-    proprio_history: int
-    action_chunk: int
-    action_dim: int
-    prompts: tuple[str, ...]
-    model_size: str
-    n_params: int
-
-    def to_message(self) -> dict:
-        return {**dataclasses.asdict(self), "cameras": list(self.cameras), "prompts": list(self.prompts)}
-
-    @classmethod
-    def from_message(cls, message: dict) -> "PolicySpec":
-        names = [f.name for f in dataclasses.fields(cls)]
-        missing = [n for n in names if n not in message]
-        if missing:
-            raise ProtocolError(ERROR_BAD_REQUEST, f"metadata message lacks {missing}")
-        values = {n: message[n] for n in names}
-        return cls(**{**values, "cameras": tuple(values["cameras"]), "prompts": tuple(values["prompts"])})
+    image = {"shape": [spec.image_size, spec.image_size, 3], "dtype": "uint8"}
+    return {
+        **{key: image for key in image_keys(spec).values()},
+        STATE_KEY: {"shape": [spec.proprio_history, spec.action_dim], "dtype": "float32"},
+        PROMPT_KEY: {"shape": [], "dtype": "str"},
+    }
 
 
-def _require_keys(where: str, message: dict, required: set[str], optional: set[str] = frozenset()) -> None:
-    if not isinstance(message, dict):
-        raise ProtocolError(ERROR_BAD_REQUEST, f"{where} must be a map, got {type(message).__name__}")
-    missing = sorted(required - set(message))
-    unexpected = sorted(set(message) - required - optional)
-    if missing:
-        raise ProtocolError(ERROR_BAD_REQUEST, f"{where} is missing key(s) {missing}")
-    if unexpected:
-        raise ProtocolError(ERROR_BAD_REQUEST, f"{where} has unexpected key(s) {unexpected}; allowed {sorted(required | optional)}")
+def observation_message(images: dict[str, np.ndarray], proprio: np.ndarray, prompt: str | list[str]) -> dict:
+    """The wire observation of camera -> image, a proprio history and prompt(s), any batching."""
+    return {**{IMAGE_KEY.format(camera=c): image for c, image in images.items()}, STATE_KEY: proprio, PROMPT_KEY: prompt}
 
 
-def parse_request(message: dict) -> tuple[str, Any]:
-    """Check a request's envelope; returns (type, id). The observation is checked separately."""
-    kind = message.get("type")
-    if kind in ("health", "metadata"):
-        _require_keys(f"a {kind!r} request", message, {"type"})
-        return kind, None
-    if kind == "infer":
-        _require_keys("an 'infer' request", message, {"type", "id", "observation"})
-        if not isinstance(message["id"], int) or isinstance(message["id"], bool):
-            raise ProtocolError(ERROR_BAD_REQUEST, f"'id' must be an integer, got {message['id']!r}")
-        return kind, message["id"]
-    raise ProtocolError(ERROR_BAD_REQUEST, f"'type' must be one of 'health', 'metadata', 'infer'; got {kind!r}")
+def validate_observation(observation: dict, spec: PolicySpec, max_worlds: int, max_prompt_chars: int) -> tuple[dict, bool]:
+    """Check a wire observation against the policy's spec.
 
-
-def validate_observation(observation: Any, spec: PolicySpec, max_worlds: int, max_prompt_chars: int) -> dict:
-    """Check an observation against the policy's spec; returns it with prompts as a [W] list.
-
-    Every failure raises ProtocolError(ERROR_BAD_OBSERVATION or ERROR_BAD_REQUEST) naming the
-    field and the expected form.
+    Returns the policy's observations map (`{"images": {camera: uint8 [W, h, w, 3]}, "proprio":
+    float32 [W, H, 23], "prompt": [W] str}`) and whether the request carried the W axis. Every
+    failure raises ProtocolError(ERROR_BAD_REQUEST or ERROR_BAD_OBSERVATION) naming the key and
+    the expected form.
     """
-    _require_keys("'observation'", observation, {"images", "proprio", "prompt"})
-    images, proprio, prompt = observation["images"], observation["proprio"], observation["prompt"]
-    if not isinstance(proprio, np.ndarray):
-        raise ProtocolError(ERROR_BAD_OBSERVATION, "'proprio' must be an encoded array float32 [W, H, 23]")
-    n_worlds = proprio.shape[0] if proprio.ndim == 3 else None
-    expected = (n_worlds, spec.proprio_history, spec.action_dim)
-    if proprio.dtype != np.float32 or proprio.ndim != 3 or proprio.shape[1:] != expected[1:]:
+    keys = image_keys(spec)
+    required = {*keys.values(), STATE_KEY, PROMPT_KEY}
+    missing = sorted(required - set(observation))
+    unexpected = sorted(map(str, set(observation) - required))
+    if missing or unexpected:
         raise ProtocolError(
-            ERROR_BAD_OBSERVATION,
-            f"'proprio' must be float32 [W, {spec.proprio_history}, {spec.action_dim}], got {proprio.dtype} {list(proprio.shape)}",
+            ERROR_BAD_REQUEST,
+            f"the observation must hold exactly the keys {sorted(required)}; missing {missing}, unexpected {unexpected}",
         )
+    proprio = observation[STATE_KEY]
+    history = [spec.proprio_history, spec.action_dim]
+    if not isinstance(proprio, np.ndarray) or proprio.dtype != np.float32 or proprio.ndim not in (2, 3) or list(proprio.shape[-2:]) != history:
+        got = f"{proprio.dtype} {list(proprio.shape)}" if isinstance(proprio, np.ndarray) else type(proprio).__name__
+        h, a = history
+        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'{STATE_KEY}' must be float32 [{h}, {a}] (one world) or [W, {h}, {a}], got {got}")
+    batched = proprio.ndim == 3
+    n_worlds = proprio.shape[0] if batched else 1
     if not 1 <= n_worlds <= max_worlds:
-        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'proprio' holds {n_worlds} worlds; the server takes 1 to {max_worlds}")
+        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'{STATE_KEY}' holds {n_worlds} worlds; the server takes 1 to {max_worlds}")
     if not np.all(np.isfinite(proprio)):
-        raise ProtocolError(ERROR_BAD_OBSERVATION, "'proprio' holds NaN or infinite values")
+        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'{STATE_KEY}' holds NaN or infinite values")
 
-    if not isinstance(images, dict):
-        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'images' must be a map camera -> uint8 array, cameras {list(spec.cameras)}")
-    missing = [c for c in spec.cameras if c not in images]
-    unknown = sorted(set(images) - set(spec.cameras))
-    if missing or unknown:
-        raise ProtocolError(
-            ERROR_BAD_OBSERVATION, f"'images' must hold exactly cameras {list(spec.cameras)}; missing {missing}, unknown {unknown}"
-        )
-    for camera in spec.cameras:
-        image = images[camera]
+    images = {}
+    form = f"[{n_worlds}, height, width, 3]" if batched else "[height, width, 3]"
+    for camera, key in keys.items():
+        image = observation[key]
         # Any resolution: the policy resizes with the training transform (sending the camera's
         # native frames keeps the preprocessing identical to training's).
-        ok = isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 4
-        if not (ok and image.shape[0] == n_worlds and image.shape[3] == 3 and min(image.shape[1:3]) >= 1):
+        ok = isinstance(image, np.ndarray) and image.dtype == np.uint8 and image.ndim == 3 + batched
+        if not (ok and image.shape[-1] == 3 and (not batched or image.shape[0] == n_worlds) and min(image.shape[-3:-1]) >= 1):
             got = f"{image.dtype} {list(image.shape)}" if isinstance(image, np.ndarray) else type(image).__name__
-            raise ProtocolError(ERROR_BAD_OBSERVATION, f"'images.{camera}' must be uint8 [{n_worlds}, height, width, 3], got {got}")
+            raise ProtocolError(ERROR_BAD_OBSERVATION, f"'{key}' must be uint8 {form}, got {got}")
+        images[camera] = image if batched else image[None]
 
+    prompt = observation[PROMPT_KEY]
     prompts = [prompt] * n_worlds if isinstance(prompt, str) else prompt
     if not isinstance(prompts, list) or len(prompts) != n_worlds or not all(isinstance(p, str) for p in prompts):
-        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'prompt' must be a string or a list of {n_worlds} strings")
+        raise ProtocolError(ERROR_BAD_OBSERVATION, f"'{PROMPT_KEY}' must be a string" + (f" or a list of {n_worlds} strings" if batched else ""))
     for p in prompts:
         if not p or len(p) > max_prompt_chars:
             raise ProtocolError(
-                ERROR_BAD_OBSERVATION, f"'prompt' must have 1 to {max_prompt_chars} characters, got {len(p)}"
+                ERROR_BAD_OBSERVATION, f"'{PROMPT_KEY}' must have 1 to {max_prompt_chars} characters, got {len(p)}"
             )
-    return {"images": {c: images[c] for c in spec.cameras}, "proprio": proprio, "prompt": prompts}
+    return {"images": images, "proprio": proprio if batched else proprio[None], "prompt": prompts}, batched

@@ -1,13 +1,19 @@
 """The model host: serves a StagedPolicy over WebSocket, robust to bad input and many clients.
 
+It speaks openpi's protocol (`protocol.py`): metadata on connect, then one observation map in and
+one `{"actions", "server_timing", "batch_worlds"}` map out per request; `GET /healthz` on the same
+port answers 200 with `{"status": "ok", "uptime_s", "served"}` as JSON, as openpi's servers do
+(with a plain "OK").
+
 One asyncio event loop owns the sockets; inference runs on a single worker thread, so the model
 makes one call at a time (a JAX policy on one device gains nothing from concurrent calls) while
 the loop keeps answering health checks, validating other clients' requests and rejecting bad
 ones. Requests that wait while the model is busy are batched along the world axis into the next
-call, which is where throughput under several clients comes from. Every bad request gets an error reply naming the problem and the connection stays
-open; only an oversized message (which cannot be read) or a client over the limit closes it.
+call, which is where throughput under several clients comes from. Every bad request gets an
+error frame naming the problem and the connection stays open; only an oversized message (which
+cannot be read) or a client over the limit closes it.
 
-Timing in each reply (milliseconds, server side):
+`server_timing` in each reply (milliseconds, server side):
   receive_ms    msgpack decode + validation
   queue_ms      waiting for the inference thread (other clients' requests)
   preprocess_ms, model_ms, decode_ms   the policy's stages (of the whole batched call)
@@ -20,6 +26,8 @@ from __future__ import annotations
 import asyncio
 import concurrent.futures
 import dataclasses
+import http
+import json
 import logging
 import threading
 import time
@@ -27,11 +35,13 @@ import time
 import numpy as np
 from websockets.asyncio.server import ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
 
+from vla_jax.inference.policy import ObservationError, StagedPolicy, run_policy, warmup_observation
 from vla_jax.serve import protocol
-from vla_jax.serve.policy import StagedPolicy, run_policy, warmup_observation
 
 log = logging.getLogger("vla_jax.serve")
+HEALTH_PATH = "/healthz"  # openpi's servers answer health checks here
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,8 +132,22 @@ class PolicyServer:
         return time.perf_counter() - start
 
     def metadata(self) -> dict:
+        """The map sent on connect."""
         limits = dataclasses.asdict(self.limits)
-        return {"type": "metadata", "protocol": protocol.PROTOCOL_VERSION, **self.policy.spec.to_message(), "limits": limits}
+        spec = self.policy.spec
+        return {"protocol": protocol.PROTOCOL_VERSION, **spec.to_message(), "observation_spec": protocol.observation_spec(spec),
+                "limits": limits}
+
+    def health(self) -> dict:
+        return {"status": "ok", "uptime_s": round(time.monotonic() - self.started, 3), "served": self.served}
+
+    def _health_check(self, connection: ServerConnection, request: Request) -> Response | None:
+        if request.path != HEALTH_PATH:
+            return None  # the WebSocket handshake goes on
+        response = connection.respond(http.HTTPStatus.OK, json.dumps(self.health()) + "\n")
+        del response.headers["Content-Type"]  # respond() sets text/plain; Headers may hold several
+        response.headers["Content-Type"] = "application/json"
+        return response
 
     async def run(self, ready: threading.Event | None = None) -> None:
         """Warm up, bind (``port=0`` picks a free one, stored back in ``self.port``), serve until ``stop``."""
@@ -137,6 +161,7 @@ class PolicyServer:
                 self._handle,
                 self.host,
                 self.port,
+                process_request=self._health_check,
                 max_size=self.limits.max_message_bytes,
                 open_timeout=self.limits.open_timeout_s,
                 ping_interval=self.limits.ping_interval_s,
@@ -161,13 +186,14 @@ class PolicyServer:
         if self.clients >= self.limits.max_clients:
             reason = f"server busy: {self.clients} clients connected, limit {self.limits.max_clients}"
             try:
-                await connection.send(protocol.pack(protocol.error_reply(protocol.ERROR_BUSY, reason)))
+                await connection.send(protocol.error_text(protocol.ERROR_BUSY, reason))
                 await connection.close(protocol.CLOSE_TRY_AGAIN, reason)
             except ConnectionClosed:
                 pass
             return
         self.clients += 1
         try:
+            await connection.send(protocol.pack(self.metadata()))
             while True:
                 try:
                     data = await asyncio.wait_for(connection.recv(), self.limits.idle_timeout_s)
@@ -176,27 +202,20 @@ class PolicyServer:
                     return
                 reply = await self._reply(data, time.perf_counter())
                 # A client that left mid-request raises ConnectionClosed here; nothing else to do.
-                await connection.send(protocol.pack(reply))
+                await connection.send(reply if isinstance(reply, str) else protocol.pack(reply))
         except ConnectionClosed as exc:
             log.info("client %s left: %s", connection.remote_address, exc)
         finally:
             self.clients -= 1
 
-    async def _reply(self, data: bytes | str, arrived: float) -> dict:
-        request_id = None
+    async def _reply(self, data: bytes | str, arrived: float) -> dict | str:
+        """The actions map, or the text frame of an error."""
         try:
-            message = protocol.unpack(data)
-            request_id = message.get("id") if isinstance(message.get("id"), int) else None
-            kind, request_id = protocol.parse_request(message)
-            if kind == "health":
-                return {"type": "health", "status": "ok", "uptime_s": round(time.monotonic() - self.started, 3), "served": self.served}
-            if kind == "metadata":
-                return self.metadata()
-            observation = protocol.validate_observation(
-                message["observation"], self.policy.spec, self.limits.max_worlds, self.limits.max_prompt_chars
+            observation, batched = protocol.validate_observation(
+                protocol.unpack(data), self.policy.spec, self.limits.max_worlds, self.limits.max_prompt_chars
             )
         except protocol.ProtocolError as exc:
-            return protocol.error_reply(exc.code, exc.message, request_id)
+            return protocol.error_text(exc.code, exc.message)
         validated = time.perf_counter()
         pending = _Pending(observation, validated, asyncio.get_running_loop().create_future())
         self._queue.put_nowait(pending)
@@ -204,17 +223,15 @@ class PolicyServer:
             actions, timing, batch_worlds = await asyncio.wait_for(asyncio.shield(pending.future), self.limits.inference_timeout_s)
         except TimeoutError:
             pending.future.cancel()  # the batcher skips it if it has not started yet
-            return protocol.error_reply(
-                protocol.ERROR_TIMEOUT, f"inference took longer than {self.limits.inference_timeout_s} s", request_id
-            )
-        except protocol.ProtocolError as exc:  # the policy found the input invalid (e.g. a prompt too long in tokens)
-            return protocol.error_reply(exc.code, exc.message, request_id)
+            return protocol.error_text(protocol.ERROR_TIMEOUT, f"inference took longer than {self.limits.inference_timeout_s} s")
+        except ObservationError as exc:  # the policy found the input invalid (e.g. a prompt too long in tokens)
+            return protocol.error_text(protocol.ERROR_BAD_OBSERVATION, str(exc))
         except Exception as exc:  # the policy failed on this input; report it and keep serving
-            log.warning("policy failed on request %s: %r", request_id, exc)
-            return protocol.error_reply(protocol.ERROR_INTERNAL, f"policy failed: {type(exc).__name__}: {exc}", request_id)
+            log.warning("policy failed: %r", exc)
+            return protocol.error_text(protocol.ERROR_INTERNAL, f"policy failed: {type(exc).__name__}: {exc}")
         self.served += 1
         timing = {"receive_ms": _ms(validated - arrived), **timing, "server_ms": _ms(time.perf_counter() - arrived)}
-        return {"type": "actions", "id": request_id, "actions": actions, "timing": timing, "batch_worlds": batch_worlds}
+        return {"actions": actions if batched else actions[0], "server_timing": timing, "batch_worlds": batch_worlds}
 
     async def _batch_loop(self) -> None:
         """Take waiting requests (in arrival order, up to max_worlds worlds, same image sizes) and

@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vla_jax.rig import NUM_KEYPOINTS
 from vla_jax.sim.kinematics import mat_to_quat
 
-NUM_KEYPOINTS = 21
 # MediaPipe bones (parent, child): the capsules drawn between keypoints.
 BONES = tuple(
     (0 if j == 0 else base + j - 1, base + j)

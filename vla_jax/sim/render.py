@@ -18,7 +18,7 @@ import mujoco
 import numpy as np
 
 from vla_jax.data.recording import CameraSpec
-from vla_jax.sim.scene import CAMERAS
+from vla_jax.rig import CAMERAS
 
 OPENCV_FROM_MUJOCO = np.diag([1.0, -1.0, -1.0])
 

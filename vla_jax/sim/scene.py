@@ -16,7 +16,6 @@ import numpy as np
 
 from vla_jax.sim import collaborator, hand, kinematics
 
-CAMERAS = ("hand_left", "hand_right", "front", "top")
 CUBE_NAMES = ("cube_red", "cube_blue")
 CUBE_HALF = 0.025
 CUBE_MASS = 0.06

@@ -9,10 +9,10 @@ Prompts do not name the colour: the robot must read the target from the collabor
 from __future__ import annotations
 
 import dataclasses
-import difflib
 
 import jax.numpy as jnp
 
+from vla_jax.config.overrides import did_you_mean
 from vla_jax.control.planner import PASS_PROMPT, PICK_PROMPT  # one wording for data and planner
 from vla_jax.sim.scene import CUBE_HALF
 
@@ -44,9 +44,7 @@ TASKS = {
 
 def get_task(name: str) -> TaskConfig:
     if name not in TASKS:
-        close = difflib.get_close_matches(name, list(TASKS), n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"task: unknown task {name!r}, expected one of {sorted(TASKS)}{hint}")
+        raise ValueError(f"task: unknown task {name!r}, expected one of {sorted(TASKS)}{did_you_mean(name, TASKS)}")
     return TASKS[name]
 
 

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Literal
+
+from vla_jax.config.overrides import require
 
 
 @dataclasses.dataclass(frozen=True)
@@ -23,6 +26,18 @@ class OptimizerConfig:
     warmup_steps: int = 0
     end_lr_fraction: float = 0.0
     clip_norm: float | None = 1.0
+
+    def __post_init__(self):
+        require(self, "lr", math.isfinite(self.lr) and self.lr > 0, "a finite number > 0")
+        for name in ("b1", "b2"):
+            require(self, name, 0 <= getattr(self, name) < 1, "a number in [0, 1)")
+        require(self, "eps", math.isfinite(self.eps) and self.eps > 0, "a finite number > 0")
+        require(self, "weight_decay", math.isfinite(self.weight_decay) and self.weight_decay >= 0,
+                "a finite number >= 0")
+        require(self, "warmup_steps", self.warmup_steps >= 0, "an integer >= 0")
+        require(self, "end_lr_fraction", 0 <= self.end_lr_fraction <= 1, "a number in [0, 1]")
+        require(self, "clip_norm", self.clip_norm is None or (math.isfinite(self.clip_norm) and self.clip_norm > 0),
+                "None (no clipping) or a finite number > 0")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,12 +67,9 @@ class TrainConfig:
     train_base: bool = False
 
     def __post_init__(self):
-        if self.steps < 1:
-            raise ValueError(f"train.steps must be >= 1, got {self.steps}")
-        if self.batch_size < 1 or self.accum_steps < 1:
-            raise ValueError("train.batch_size and train.accum_steps must be >= 1")
-        if self.batch_size % self.accum_steps:
-            raise ValueError(
-                f"train.batch_size={self.batch_size} must be a multiple of "
-                f"train.accum_steps={self.accum_steps}"
-            )
+        for name in ("steps", "batch_size", "accum_steps", "log_every", "keep_checkpoints"):
+            require(self, name, getattr(self, name) >= 1, "an integer >= 1")
+        for name in ("epochs", "eval_every", "checkpoint_every"):
+            require(self, name, getattr(self, name) >= 0, "an integer >= 0 (0: off)")
+        # batch_size % accum_steps is checked once the whole run config is resolved
+        # (`vla_jax.experiment.spec.validate`): overrides set one field at a time.

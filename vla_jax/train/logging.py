@@ -1,5 +1,9 @@
 """Run logging: `metrics.jsonl` (one JSON object per logged step), TensorBoard events, progress bar.
 
+The progress bar has two phases: the first step (which compiles the train step, often most of a
+short run) is shown on its own line with its duration, and the step bar starts after it, so its
+rate and ETA are the average over the compiled steps only.
+
 `metrics.jsonl` is the source of truth for tables, figures and notebooks: each line is
 `{"step": int, "split": "train" | "val" | ..., "time": seconds since start, <metric>: float}`.
 The TensorBoard writer mirrors the same scalars as `<split>/<metric>` tags.
@@ -30,10 +34,13 @@ class RunLogger:
         self._jsonl = open(os.path.join(self.run_dir, METRICS_FILE), "a", encoding="utf-8") if enabled else None
         self._tb = SummaryWriter(os.path.join(self.run_dir, "tensorboard")) if enabled else None
         self._start = time.time()
-        self._bar = tqdm.tqdm(
-            total=total_steps, initial=start_step, desc=desc, unit="step", dynamic_ncols=True,
-            mininterval=1.0, disable=not enabled,
-        )
+        self._start_step = start_step
+        self._total = total_steps
+        self._desc = desc
+        self._bar_options = dict(dynamic_ncols=True, disable=not enabled)
+        self._compiling = tqdm.tqdm(total=1, desc=f"{desc}: step {start_step + 1} compiles the train step",
+                                    bar_format="{desc}: {elapsed}", **self._bar_options)
+        self._bar: tqdm.tqdm | None = None
 
     def log(self, step: int, split: str, metrics: Mapping[str, Any]) -> None:
         if not self.enabled:
@@ -48,15 +55,23 @@ class RunLogger:
 
     def advance(self, n: int, loss: float | None = None) -> None:
         """Moves the bar by `n` steps; tqdm shows steps/s and the ETA, we add the loss."""
-        if loss is not None:
-            self._bar.set_postfix(loss=f"{loss:.4f}", refresh=False)
+        postfix = {"loss": f"{loss:.4f}"} if loss is not None else None
+        if self._bar is None:  # the compiling step has finished: its line keeps its duration
+            self._compiling.update(1)
+            self._compiling.close()
+            # smoothing 0: the rate is the mean over the steps since this bar started, all compiled
+            self._bar = tqdm.tqdm(total=self._total, initial=self._start_step + n, unit="step", mininterval=1.0,
+                                  smoothing=0.0, postfix=postfix, desc=self._desc, **self._bar_options)
+            return
+        if postfix is not None:
+            self._bar.set_postfix(postfix, refresh=False)
         self._bar.update(n)
 
     def write(self, message: str) -> None:
-        self._bar.write(message)
+        tqdm.tqdm.write(message)
 
     def close(self) -> None:
-        self._bar.close()
+        (self._bar or self._compiling).close()
         if self.enabled:
             self._tb.close()
             self._jsonl.close()

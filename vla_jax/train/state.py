@@ -54,6 +54,14 @@ def merge_params(trainable: Params, frozen: Params) -> Params:
     return traverse_util.unflatten_dict({**_flat(frozen), **_flat(trainable)})
 
 
+def overlay_params(params: Params, pretrained: Params) -> Params:
+    """`params` with the leaves `pretrained` holds at the same paths, cast to `params`' dtypes
+    (shapes checked by the caller, `vla_jax.weights.pretrained`); every other leaf kept as is."""
+    given = _flat(pretrained)
+    return traverse_util.unflatten_dict({k: given[k].astype(v.dtype) if k in given else v
+                                         for k, v in _flat(params).items()})
+
+
 def cast_floating(tree: Params, dtype: Any) -> Params:
     def cast(x):
         return x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x

@@ -4,7 +4,7 @@ The loop owns everything a run needs besides the model: data-parallel placement,
 checkpoints (every N steps and at the end, exact resume), metrics.jsonl / TensorBoard / progress
 bar, and a clear stop on a non-finite loss or on a step that does not fit the devices' memory.
 The VLA wiring (model, action codec, composite loss, offline evaluation) is one `Task` built in
-`vla_jax.train.vla_task`; the tests drive the same loop with a small MLP task.
+`vla_jax.experiment.task`; the tests drive the same loop with a small MLP task.
 """
 
 from __future__ import annotations
@@ -17,11 +17,12 @@ from typing import Any, Callable, Iterator, Protocol
 import jax
 import numpy as np
 
-from vla_jax.train.checkpoint import Checkpointer
+from vla_jax.config.overrides import ConfigError
+from vla_jax.train.checkpoint import CHECKPOINTS_DIR, Checkpointer
 from vla_jax.train.config import TrainConfig
 from vla_jax.train.logging import RunLogger
 from vla_jax.train.optimizer import build_optimizer, learning_rate_schedule
-from vla_jax.train.state import Params, TrainState, create_train_state
+from vla_jax.train.state import Params, TrainState, create_train_state, overlay_params
 from vla_jax.train.step import Batch, DataParallel, LossFn, make_train_step
 
 
@@ -48,6 +49,9 @@ class Task:
     evaluate: Callable[[Params, int], dict[str, dict[str, float]]] | None = None
     # Saved in every checkpoint beside the state: config, dataset statistics, anything JSON.
     meta: dict[str, Any] = dataclasses.field(default_factory=dict)
+    # Leaves laid over `init`'s at the same paths (converted pretrained weights). An argument of
+    # the compiled step-0 program rather than a constant baked into it.
+    pretrained: Params | None = None
 
 
 class NonFiniteLossError(FloatingPointError):
@@ -105,29 +109,34 @@ def train(
     init_rng, train_rng = jax.random.split(jax.random.PRNGKey(seed))
     # One compiled program builds the whole step-0 state on every device (params, split, casts,
     # optimizer state): eager per-leaf ops would each compile a small program of their own.
-    def make_state(init_key, train_key):
+    def make_state(init_key, train_key, pretrained):
         params = task.init(init_key)
+        if pretrained is not None:
+            params = overlay_params(params, pretrained)
         # The mask depends only on the parameter paths, so it is concrete even while tracing.
         return create_train_state(params, task.trainable_mask(params), optimizer, train_key, config.frozen_dtype)
 
     make_state = jax.jit(make_state, out_shardings=parallel.replicated)
-    state = make_state(init_rng, train_rng)
+    state = make_state(init_rng, train_rng, task.pretrained)
 
     checkpoints = Checkpointer(
-        os.path.join(run_dir, "checkpoints"), keep=config.keep_checkpoints,
+        os.path.join(run_dir, CHECKPOINTS_DIR), keep=config.keep_checkpoints,
         save_every=config.checkpoint_every,
     )
     start = 0
-    if checkpoints.latest_step() is not None:
-        if not resume:
-            raise FileExistsError(
-                f"{run_dir} already holds checkpoints (latest step {checkpoints.latest_step()}); "
-                "pass --resume to continue it, or choose another --workdir"
-            )
+    if checkpoints.step_folders() and not resume:
+        raise FileExistsError(
+            f"{run_dir} already holds checkpoints (step folders {checkpoints.step_folders()}); "
+            "pass --resume to continue it, or choose another --workdir"
+        )
+    if resume and checkpoints.latest_step() is not None:
         host_state, meta = checkpoints.restore(jax.eval_shape(lambda: state))
         state = parallel.replicate(host_state)
         task.batches.set_state(meta["loader"])
         start = int(meta["step"])
+        if start > config.steps:
+            raise ConfigError(f"config key 'train.steps': {config.steps} is not allowed for this resumed run "
+                              f"(its checkpoint {checkpoints.step_dir(start)} is past it)")
 
     step_fn = make_train_step(task.loss_fn, optimizer, parallel, config.accum_steps)
     logger = RunLogger(run_dir, config.steps, start, desc=os.path.basename(run_dir) or "train",
@@ -138,6 +147,7 @@ def train(
     last_saved = checkpoints.latest_step()
     try:
         for step in range(start + 1, config.steps + 1):
+            checkpoints.poll()
             try:
                 state, metrics = step_fn(state, parallel.shard_batch(next(task.batches)))
                 metrics = {k: float(v) for k, v in parallel.fetch(metrics).items()}
@@ -168,6 +178,11 @@ def train(
                 checkpoints.save(step, parallel.fetch(state), {**task.meta, "loader": task.batches.get_state()})
                 last_saved = step
             logger.advance(1, metrics["loss"])
+        if start == config.steps and task.evaluate is not None:
+            # Resumed after the final checkpoint: the final evaluation may not have been written.
+            eval_metrics = task.evaluate(state.params, start)
+            for split, values in eval_metrics.items():
+                logger.log(start, split, values)
     finally:
         logger.close()
         checkpoints.close()

@@ -3,10 +3,13 @@
     python -m vla_jax.weights.convert --from {openvla,hf-llama,timm-dinov2,timm-siglip} SRC --out DST [--size paper]
 
 DST is a directory: `params.safetensors` (our parameter paths, e.g. `llm/layers_3/attn/q_proj/kernel`,
-in the checkpoint's dtype), `report.json` (converted, missing, unexpected and knowingly unused
-keys), and the LLaMA tokenizer files when SRC has them. A shape mismatch stops the conversion with
-both names and shapes. `load_params` reads DST back; `merge_into` lays it over freshly initialised
-parameters (LoRA, FiLM and the new heads keep their initial values) and reports what did not match.
+in the checkpoint's dtype), `model_config.json` (the architecture of the parts it holds,
+`vla_jax.weights.architecture`), `report.json` (converted, missing, unexpected and knowingly
+unused keys), and the LLaMA tokenizer files when SRC has them. The shapes converted to are a
+preset's (`--size`); without `--size`, `--from hf-llama` reads them from SRC's config.json and the
+other kinds take the `paper` preset's (OpenVLA's own). A shape mismatch stops the conversion
+with both names and shapes, before anything is written. `load_params` reads DST back; a run lays
+it over its initialised model with `vla_jax.weights.pretrained`.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from vla_jax.models.trainable import is_trainable_path
 from vla_jax.models.vit import ViT
 from vla_jax.models.vla import VLA, VLAConfig, example_batch
 from vla_jax.weights import layouts
+from vla_jax.weights.architecture import llama_from_hf_config, write_model_config
 from vla_jax.weights.safetensors_io import SafetensorsFile, write_streaming
 from vla_jax.weights.source import TensorSource
 
@@ -106,6 +110,7 @@ def convert(kind: str, src: str | Path, out: str | Path, config: VLAConfig) -> R
 
     write_streaming(out / PARAMS_FILE, specs, produce, metadata={"kind": kind, "source": str(src)})
     progress.close()
+    write_model_config(out, kind, config)
     tokenizer = copy_tokenizer(src if src.is_dir() else src.parent, out)
     report = Report(converted=present, missing=missing, unexpected=unexpected, unused=unused, tokenizer=tokenizer)
     (out / "report.json").write_text(json.dumps(dataclasses.asdict(report), indent=1))
@@ -127,22 +132,13 @@ def load_params(path: str | Path) -> dict:
     return traverse_util.unflatten_dict({tuple(k.split("/")): jnp.asarray(file.read(k)) for k in file.keys()})
 
 
-def merge_into(params: dict, loaded: dict) -> tuple[dict, dict[str, list[str]]]:
-    """Overwrite `params` leaves with `loaded` ones of the same path (cast to the params' dtype).
-
-    Returns the new tree and a report: `kept` (our leaves the checkpoint did not provide, such as
-    LoRA, FiLM and the new heads) and `unused` (loaded leaves with no place in `params`). A shape
-    mismatch raises with the parameter's path.
-    """
-    ours = traverse_util.flatten_dict(params)
-    theirs = traverse_util.flatten_dict(loaded)
-    for key, value in theirs.items():
-        if key in ours and ours[key].shape != value.shape:
-            raise ValueError(f"merge_into: parameter {'/'.join(key)} has shape {ours[key].shape}, checkpoint {value.shape}")
-    merged = {k: theirs[k].astype(v.dtype) if k in theirs else v for k, v in ours.items()}
-    report = {"kept": sorted("/".join(k) for k in ours if k not in theirs),
-              "unused": sorted("/".join(k) for k in theirs if k not in ours)}
-    return traverse_util.unflatten_dict(merged), report
+def source_config(kind: str, src: str | Path, size: str | None) -> VLAConfig:
+    """The model config to convert into: the `size` preset's, or without one (see the module
+    docstring) the `paper` preset's with, for hf-llama, the LLM read from SRC's config.json."""
+    config = sizes.get_config(size or "paper")
+    if size is None and kind == "hf-llama":
+        config = dataclasses.replace(config, llm=llama_from_hf_config(src, config.llm))
+    return config
 
 
 def main(argv: list[str] | None = None) -> Report:
@@ -150,9 +146,13 @@ def main(argv: list[str] | None = None) -> Report:
     parser.add_argument("--from", dest="kind", required=True, choices=KINDS)
     parser.add_argument("src", help="checkpoint directory or file")
     parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--size", default="paper", help=f"model size whose shapes to convert to ({', '.join(sizes.SIZES)})")
+    parser.add_argument("--size", default=None, choices=sizes.ARCHITECTURES.names(),
+                        help="model size whose shapes to convert to (default: hf-llama's own config.json, otherwise paper)")
     args = parser.parse_args(argv)
-    report = convert(args.kind, args.src, args.out, sizes.get_config(args.size))
+    try:
+        report = convert(args.kind, args.src, args.out, source_config(args.kind, args.src, args.size))
+    except (ValueError, OSError) as err:  # a source that does not fit, a missing file: one line, no traceback
+        raise SystemExit(f"error: {err}") from None
     print(report.summary())
     for label, keys in (("missing", report.missing), ("unexpected", report.unexpected)):
         if keys:

@@ -1,10 +1,12 @@
-"""Streaming safetensors reading and writing with numpy only (no torch, no second copy in memory).
+"""safetensors files: lazy reading through the `safetensors` library, and a streaming writer.
 
 The format (https://github.com/huggingface/safetensors): an 8-byte little-endian header length, a
 JSON header mapping each name to {"dtype", "shape", "data_offsets": [begin, end]} relative to the
-end of the header, then the raw little-endian bytes. Reading memory-maps the file, so a tensor
-costs memory only when it is used; bfloat16 comes back as `ml_dtypes.bfloat16` (the dtype JAX
-uses). Writing lays out the header from known shapes first, then streams each tensor to disk.
+end of the header, then the raw little-endian bytes. Reading goes through
+`safe_open(..., framework="numpy")`, which memory-maps the file, so a tensor costs memory only when
+it is read; bfloat16 comes back as `ml_dtypes.bfloat16` (the dtype JAX uses). The library's writers
+take every tensor in memory at once, so writing stays here: the header is laid out from known
+shapes first, then each tensor is streamed to disk as it is produced.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Callable, Iterable
 
 import ml_dtypes
 import numpy as np
+from safetensors import SafetensorError, safe_open
 
 DTYPES = {
     "F64": np.dtype(np.float64), "F32": np.dtype(np.float32), "F16": np.dtype(np.float16),
@@ -30,33 +33,26 @@ class SafetensorsFile:
 
     def __init__(self, path: str | Path):
         self.path = Path(path)
-        with open(self.path, "rb") as f:
-            (length,) = struct.unpack("<Q", f.read(8))
-            try:
-                header = json.loads(f.read(length))
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{self.path}: the safetensors header is not valid JSON ({e})") from e
-        header.pop("__metadata__", None)
-        self.header = header
-        self.data_start = 8 + length
-        self._map = np.memmap(self.path, dtype=np.uint8, mode="r")
+        try:
+            self._file = safe_open(self.path, framework="numpy")
+        except SafetensorError as e:
+            raise ValueError(f"{self.path}: not a readable safetensors file ({e})") from None
 
     def keys(self) -> list[str]:
-        return list(self.header)
+        return list(self._file.keys())
 
     def shape(self, name: str) -> tuple[int, ...]:
-        return tuple(self.header[name]["shape"])
+        return tuple(self._file.get_slice(name).get_shape())
 
     def dtype(self, name: str) -> np.dtype:
-        code = self.header[name]["dtype"]
+        code = self._file.get_slice(name).get_dtype()
         if code not in DTYPES:
             raise ValueError(f"{self.path}: tensor {name} has dtype {code}, expected one of {sorted(DTYPES)}")
         return DTYPES[code]
 
     def read(self, name: str) -> np.ndarray:
-        begin, end = self.header[name]["data_offsets"]
-        raw = self._map[self.data_start + begin:self.data_start + end]
-        return raw.view(self.dtype(name)).reshape(self.shape(name))
+        self.dtype(name)  # an unsupported dtype is refused by name before any bytes are read
+        return self._file.get_tensor(name)
 
 
 def write_streaming(path: str | Path, specs: Iterable[tuple[str, tuple[int, ...], np.dtype]],
@@ -76,7 +72,9 @@ def write_streaming(path: str | Path, specs: Iterable[tuple[str, tuple[int, ...]
         f.write(struct.pack("<Q", len(encoded)))
         f.write(encoded)
         for name, shape, dtype in specs:
-            array = np.ascontiguousarray(produce(name), dtype=dtype)
+            array = np.require(produce(name), dtype=dtype, requirements="C")  # keeps 0-d tensors 0-d
             if array.shape != tuple(shape):
                 raise ValueError(f"{path}: tensor {name} produced shape {array.shape}, declared {tuple(shape)}")
-            f.write(array.data)  # the buffer itself: no second copy of a large tensor
+            # a flat byte view of the buffer itself: no second copy of a large tensor, and the
+            # buffer protocol cannot export ml_dtypes' bfloat16 directly
+            f.write(array.reshape(-1).view(np.uint8).data)
