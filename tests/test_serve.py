@@ -6,14 +6,17 @@ request is sent in both array encodings the server reads: openpi's msgpack_numpy
 keys, `dtype.str`) and the same maps with str keys and dtype names.
 """
 
+import dataclasses
 import json
 import threading
 import time
+import tracemalloc
 import urllib.request
 
 import msgpack
 import numpy as np
 import pytest
+from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from vla_jax.control import planner
@@ -139,11 +142,41 @@ BAD_PROPRIO_INF[0, 0, 0] = -np.inf
 BROKEN_ARRAY = {protocol.ARRAY_TAG: True, "dtype": "float32", "shape": [1, H, A], "data": b"\x00" * 12}
 OBJECT_ARRAY = {protocol.ARRAY_TAG: True, "dtype": "object", "shape": [1], "data": b"\x80\x04N."}
 PICKLE_DTYPE_STR = {protocol.ARRAY_TAG: True, "dtype": "|O", "shape": [1], "data": b"\x80\x04N."}
+STATE_BYTES = GOOD["proprio"].tobytes()
+# openpi's array map with one key spelt as str: b"shape" and "shape" would both be read as shape
+MIXED_KEYS = {b"__ndarray__": True, b"data": STATE_BYTES, b"dtype": "<f4", "shape": [1, H, A]}
+SAME_FIELD_TWICE = {**MIXED_KEYS, b"shape": [1, H, A]}
+INT_KEY_IN_ARRAY = {b"__ndarray__": True, b"data": STATE_BYTES, b"dtype": "<f4", b"shape": [1, H, A], 1: 2}
+BOOL_SHAPE = {protocol.ARRAY_TAG: True, "dtype": "float32", "shape": [True, H, A], "data": STATE_BYTES}
+HUNDRED_AXES = {protocol.ARRAY_TAG: True, "dtype": "float32", "shape": [1] * 100, "data": b"\x00" * 4}
+DEEP_LIST = b"\x91" * 1000 + b"\xc0"  # [[[...[None]...]]], 1000 deep
+DEEP_MAP = b"\x81\xa1k" * 1000 + b"\xc0"  # {"k": {"k": ...}}, 1000 deep
+
+
+def _raw_with(wire, key, value):
+    """The openpi encoding of wire with ``key`` set to the msgpack bytes ``value`` (which no encoder
+    writes: a Python list 1000 deep is past msgpack's packing limit)."""
+    entries = {**wire, key: None}
+    assert len(entries) < 16  # one fixmap header
+    body = b"".join(protocol.pack(k) + (value if k == key else protocol.pack(_bytes_keyed(v))) for k, v in entries.items())
+    return bytes([0x80 | len(entries)]) + body
+
+
+DEEP_SHAPE = (b"\x84" + b"".join(protocol.pack(v) for v in (b"__ndarray__", True, b"data", b"", b"dtype", "<f4", b"shape"))
+              + DEEP_LIST)
 
 BAD_REQUESTS = {
     "malformed msgpack": (b"\xc1\x00\x01", protocol.ERROR_MALFORMED, "not valid msgpack"),
     "truncated msgpack": (protocol.pack(WIRE)[:-10], protocol.ERROR_MALFORMED, "not valid msgpack"),
-    "deeply nested msgpack": (b"\x91" * 5000 + b"\xc0", protocol.ERROR_MALFORMED, "StackError"),
+    "deeply nested msgpack": (b"\x91" * 5000 + b"\xc0", protocol.ERROR_MALFORMED, "msgpack nested deeper than 8"),
+    "1000-deep list as the prompt": (_raw_with(WIRE, "prompt", DEEP_LIST), protocol.ERROR_MALFORMED,
+                                     "msgpack nested deeper than 8"),
+    "1000-deep map under an extra key": (_raw_with(WIRE, "id", DEEP_MAP), protocol.ERROR_MALFORMED,
+                                         "msgpack nested deeper than 8"),
+    "1000-deep list as an array shape": (_raw_with(WIRE, STATE, DEEP_SHAPE), protocol.ERROR_MALFORMED,
+                                         "msgpack nested deeper than 8"),
+    "msgpack extension type": (_raw_with(WIRE, "prompt", msgpack.packb(msgpack.ExtType(5, b"x"))), protocol.ERROR_MALFORMED,
+                               "msgpack extension types are not part of the protocol"),
     "not a map": (msgpack.packb([1, 2, 3]), protocol.ERROR_MALFORMED, "must be a msgpack map"),
     "integer map keys": (msgpack.packb({1: 2}), protocol.ERROR_MALFORMED, "not valid msgpack"),
     "text frame": ("hello", protocol.ERROR_MALFORMED, "text frame"),
@@ -180,6 +213,26 @@ BAD_REQUESTS = {
     "array byte count lies": (_with(WIRE, observation__state=BROKEN_ARRAY), protocol.ERROR_MALFORMED, "needs 184 bytes, got 12"),
     "array dtype not whitelisted": (_with(WIRE, observation__state=OBJECT_ARRAY), protocol.ERROR_MALFORMED, "'object' is not one of"),
     "array dtype.str of objects": (_with(WIRE, observation__state=PICKLE_DTYPE_STR), protocol.ERROR_MALFORMED, "'|O' is not one of"),
+    "array map of str and bytes keys": (_with(WIRE, observation__state=MIXED_KEYS), protocol.ERROR_MALFORMED,
+                                        "array encoding mixes str and bytes keys: ['shape', b'__ndarray__', b'data', b'dtype']"),
+    "array field as str and as bytes": (_with(WIRE, observation__state=SAME_FIELD_TWICE), protocol.ERROR_MALFORMED,
+                                        "mixes str and bytes keys: ['shape', b'__ndarray__', b'data', b'dtype', b'shape']"),
+    "integer key in an array map": (_with(WIRE, observation__state=INT_KEY_IN_ARRAY), protocol.ERROR_MALFORMED,
+                                    "not valid msgpack: ValueError: int is not allowed for map key"),
+    "bytes key beside str keys": (_with(WIRE, **{"x": 1}) | {b"prompt": "pick"}, protocol.ERROR_BAD_REQUEST,
+                                  "unexpected ['x', b'prompt']"),
+    "array as the dtype": (_with(WIRE, observation__state={**BOOL_SHAPE, "shape": [1, H, A], "dtype": [1, 2]}),
+                           protocol.ERROR_MALFORMED, "array dtype [1, 2] is not one of"),
+    "map as the shape": (_with(WIRE, observation__state={**BOOL_SHAPE, "shape": {"a": 1}}), protocol.ERROR_MALFORMED,
+                         "array shape must be a list of non-negative ints, got {'a': 1}"),
+    "bools as the shape": (_with(WIRE, observation__state=BOOL_SHAPE), protocol.ERROR_MALFORMED, "got [True, 2, 23]"),
+    "array of 100 axes": (_with(WIRE, observation__state=HUNDRED_AXES), protocol.ERROR_MALFORMED,
+                          "array has 100 axes; numpy takes at most 64"),
+    "empty array whose size overflows": (_with(WIRE, observation__state={**HUNDRED_AXES, "shape": [0, 2**62, 2**62], "data": b""}),
+                                         protocol.ERROR_MALFORMED, "cannot be built: array is too big"),
+    "map as the state": (_with(WIRE, observation__state={"a": 1}), protocol.ERROR_BAD_OBSERVATION, "got dict"),
+    "map as the prompt": (_with(WIRE, prompt={"a": "b"}), protocol.ERROR_BAD_OBSERVATION, "'prompt' must be a string"),
+    "list of lists as the prompt": (_with(WIRE, prompt=[["a"]]), protocol.ERROR_BAD_OBSERVATION, "'prompt' must be a string"),
 }
 
 
@@ -198,6 +251,95 @@ def test_bad_request_gets_an_error_naming_the_problem_and_the_connection_keeps_s
         ws.send(encode(WIRE, encoding))
         good = protocol.unpack(ws.recv(timeout=5))
         np.testing.assert_array_equal(good["actions"], expected_actions(GOOD))
+
+
+SIXTEEN_MILLION_EMPTY_MAPS = b"\xdd" + (16 * 2**20).to_bytes(4, "big") + b"\x80" * (16 * 2**20)
+
+
+def _tree(depth):
+    """Arrays of 8 arrays, ``depth`` levels, None at the leaves: 8**depth objects in few bytes."""
+    tree = b"\xc0"
+    for _ in range(depth):
+        tree = b"\x98" + tree * 8
+    return tree
+
+
+def test_the_object_limit_admits_the_largest_valid_observation_and_nothing_needs_more():
+    obs = observation(n_worlds=3, prompt=["a", "b", "c"])
+    # the map, its 6 keys, 4 images of 13 objects (array map, 4 keys, 4 values, 4 dims), the state
+    # (3 dims: 12) and a list of 3 prompts (4)
+    assert protocol.count_objects(protocol.pack(_wire(obs))) == protocol.observation_objects(EchoPolicy.spec, 3) == 75
+    assert protocol.count_objects(str_keyed(_wire(obs))) == 75
+    PolicyServer(EchoPolicy(), dataclasses.replace(LIMITS, max_message_objects=75))
+    with pytest.raises(ValueError, match="max_message_objects is 74; an observation of 3 worlds of this policy has 75"):
+        PolicyServer(EchoPolicy(), dataclasses.replace(LIMITS, max_message_objects=74))
+
+
+@pytest.mark.parametrize("frame", ["16 million empty maps", "2 million leaves of a tree 7 deep"])
+def test_frames_of_millions_of_tiny_objects_are_refused_fast_without_building_them(frame):
+    data = SIXTEEN_MILLION_EMPTY_MAPS if frame.startswith("16") else _tree(7)
+    tracemalloc.start()
+    start = time.perf_counter()
+    try:
+        with pytest.raises(protocol.ProtocolError, match="more than 1024 msgpack objects in one message"):
+            protocol.unpack(data)
+        elapsed = time.perf_counter() - start
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert elapsed < 0.1, elapsed  # building them takes seconds
+    assert peak < 2**20, peak  # and a gigabyte for the maps
+
+
+def test_a_frame_of_16_million_empty_maps_gets_an_error_in_well_under_a_second_and_the_connection_serves():
+    limits = dataclasses.replace(LIMITS, max_message_bytes=32 * 2**20)
+    with ServerThread(PolicyServer(EchoPolicy(), limits, port=0)) as running:
+        with connect(running.uri, open_timeout=2, close_timeout=1, max_size=None) as ws, \
+                PolicyClient(running.uri, timeout_s=5) as bystander:
+            protocol.unpack(ws.recv(timeout=5))
+            start = time.perf_counter()
+            ws.send(SIXTEEN_MILLION_EMPTY_MAPS)
+            reply = ws.recv(timeout=5)
+            assert time.perf_counter() - start < 1.0  # the transfer included
+            assert reply == "malformed_message: more than 1024 msgpack objects in one message"
+            np.testing.assert_array_equal(bystander.infer(**GOOD).actions, expected_actions(GOOD))
+            ws.send(protocol.pack(WIRE))
+            np.testing.assert_array_equal(protocol.unpack(ws.recv(timeout=5))["actions"], expected_actions(GOOD))
+
+
+LONG = 3_800_000
+ECHOED = {
+    "a 3.8 MB key": (_with(WIRE, **{"k" * LONG: 1}), "unexpected ['" + "k" * 64 + "'...]"),
+    "a 3.8 MB dtype": (_with(WIRE, observation__state={**BOOL_SHAPE, "shape": [1, H, A], "dtype": "f" * LONG}),
+                       "array dtype '" + "f" * 64 + "'... is not one of"),
+    "a 3.8 MB key in an array map": (_with(WIRE, observation__state={**BOOL_SHAPE, "x" * LONG: 0}),
+                                     "got ['__ndarray__', 'data', 'dtype', 'shape', '" + "x" * 64 + "'...]"),
+    "400 unexpected keys": (_with(WIRE, **{f"key{i:03d}": i for i in range(400)}),
+                            "unexpected ['key000', 'key001', 'key002', 'key003', 'key004', 'key005', 'key006', 'key007', and 392 more]"),
+    "a shape of 64 axes of 2**63": (_with(WIRE, observation__state={**BOOL_SHAPE, "shape": [2**63] * 64}),
+                                    "array of dtype float32 and shape [9223372036854775808, 9223372036854775808, 922337203685477580... "
+                                    f"needs {str(4 * 2 ** (63 * 64))[:61]}... bytes, got 184"),
+}
+
+
+@pytest.mark.parametrize("name", list(ECHOED))
+def test_error_replies_quote_only_a_short_prefix_of_what_was_sent(name):
+    payload, fragment = ECHOED[name]
+    limits = dataclasses.replace(LIMITS, max_message_bytes=32 * 2**20)
+    with ServerThread(PolicyServer(EchoPolicy(), limits, port=0)) as running:
+        with connect(running.uri, open_timeout=2, close_timeout=1) as ws:
+            protocol.unpack(ws.recv(timeout=5))
+            ws.send(encode(payload, "openpi"))
+            reply = ws.recv(timeout=5)
+            assert fragment in reply and len(reply) < 600, reply[:1000]
+            ws.send(protocol.pack(WIRE))
+            np.testing.assert_array_equal(protocol.unpack(ws.recv(timeout=5))["actions"], expected_actions(GOOD))
+
+
+def test_error_text_is_cut_to_its_limit():
+    text = protocol.error_text(protocol.ERROR_INTERNAL, "policy failed: " + "x" * 5000)
+    assert len(text) == protocol.MAX_ERROR_CHARS == 1024 and text.endswith("x...")
+    assert protocol.error_text(protocol.ERROR_TIMEOUT, "short") == "timeout: short"
 
 
 def test_policy_failure_and_timeout_are_reported_and_serving_goes_on(server):
@@ -279,6 +421,28 @@ def test_idle_connections_are_closed_after_the_timeout():
             time.sleep(0.6)
             with pytest.raises(ServerError, match="idle for 0.3 s"):
                 client.infer(**GOOD)
+
+
+def test_a_new_client_takes_the_slot_of_the_longest_idle_one_when_all_are_taken():
+    # pings every 0.3 s keep the idle connection open; they do not count as requests, nor do errors
+    limits = dataclasses.replace(LIMITS, max_clients=2, evict_idle_s=1.0, ping_interval_s=0.3)
+    with ServerThread(PolicyServer(EchoPolicy(), limits, port=0)) as running:
+        with connect(running.uri, open_timeout=2, close_timeout=1) as idle, PolicyClient(running.uri, timeout_s=5) as active:
+            protocol.unpack(idle.recv(timeout=5))
+            with pytest.raises(ServerError, match="server busy: 2 clients connected, limit 2"):
+                PolicyClient(running.uri, timeout_s=5)  # neither has been idle for 1 s yet
+            time.sleep(1.2)
+            idle.send(b"\xc1")
+            assert idle.recv(timeout=5).startswith("malformed_message: not valid msgpack")
+            np.testing.assert_array_equal(active.infer(**GOOD).actions, expected_actions(GOOD))
+            with PolicyClient(running.uri, timeout_s=5) as newcomer:
+                np.testing.assert_array_equal(newcomer.infer(**GOOD).actions, expected_actions(GOOD))
+                with pytest.raises(ConnectionClosed) as closed:
+                    idle.recv(timeout=5)
+                assert closed.value.rcvd.code == 1000 and closed.value.rcvd.reason.endswith("s while the server was full")
+                assert float(closed.value.rcvd.reason.split()[2]) >= 1.0
+                np.testing.assert_array_equal(active.infer(**GOOD).actions, expected_actions(GOOD))
+                assert running.server.clients == 2
 
 
 def test_robot_interface_plays_chunks_and_switches_prompt_with_the_planner(server):

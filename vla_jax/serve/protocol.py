@@ -30,8 +30,14 @@ only non-msgpack value is a numpy array, sent as openpi's msgpack_numpy map
     {b"__ndarray__": True, b"data": <C-order bytes>, b"dtype": dtype.str such as "<f4", b"shape": [...]}
 
 The decoder also takes the same map with str keys and dtype names ("float32"), for msgpack
-libraries without bytes keys; either way the dtype comes from a whitelist and the byte count is
-checked against dtype x shape on receipt.
+libraries without bytes keys (one array map holds one kind of key); either way the dtype comes
+from a whitelist and the byte count is checked against dtype x shape on receipt.
+
+Before anything is built, ``count_objects`` reads the frame's msgpack headers and refuses a frame
+of more than ``max_objects`` objects or nested deeper than ``MAX_NESTING``: a valid observation
+is under a hundred objects three deep, while a 16 MB frame can hold 16 million empty maps that
+take seconds and a gigabyte to build. Error messages quote at most ``ECHO_CHARS`` characters of
+any client value, so a reply never grows with what was sent.
 """
 
 from __future__ import annotations
@@ -71,6 +77,10 @@ ERROR_BAD_OBSERVATION = "bad_observation"  # wrong shape, dtype, non-finite valu
 ERROR_BUSY = "server_busy"  # too many clients connected
 ERROR_TIMEOUT = "timeout"  # inference took longer than the server allows
 ERROR_INTERNAL = "internal_error"  # the policy raised; the server keeps serving
+MAX_OBJECTS = 1024  # msgpack objects in one message (every key, value and element counts one)
+MAX_NESTING = 8  # containers inside containers; an observation nests 3 deep (map, array map, shape)
+ECHO_CHARS = 64  # of a client's value quoted in an error message
+MAX_ERROR_CHARS = 1024  # of an error message: policy exceptions can quote their input too
 CLOSE_TOO_BIG = 1009  # WebSocket "message too big"
 CLOSE_TRY_AGAIN = 1013  # WebSocket "try again later" (server busy)
 
@@ -85,8 +95,27 @@ class ProtocolError(ValueError):
 
 
 def error_text(code: str, message: str) -> str:
-    """The text frame of an error reply."""
-    return f"{code}: {message}"
+    """The text frame of an error reply, cut to MAX_ERROR_CHARS."""
+    return cut(f"{code}: {message}", MAX_ERROR_CHARS)
+
+
+def cut(text: str, limit: int = ECHO_CHARS) -> str:
+    """text, or its first limit - 3 characters and "..." """
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def clip(value: Any) -> str:
+    """repr of a client's value, cut to ECHO_CHARS (long strings are cut before repr is taken)."""
+    if isinstance(value, (str, bytes)) and len(value) > ECHO_CHARS:
+        return repr(value[:ECHO_CHARS]) + "..."
+    return cut(repr(value))
+
+
+def clip_keys(keys, shown: int = 8) -> str:
+    """A sorted list of a client's keys as "['a', b'b']", each clipped, at most ``shown`` of them."""
+    ordered = sorted(keys, key=lambda k: (isinstance(k, bytes), k))  # str and bytes do not compare
+    listed = ", ".join(clip(k) for k in ordered[:shown])
+    return f"[{listed}" + (f", and {len(ordered) - shown} more]" if len(ordered) > shown else "]")
 
 
 def parse_error_text(text: str) -> tuple[str, str]:
@@ -111,22 +140,93 @@ def _decode_array(obj: dict) -> Any:
     fields = {k.decode("utf-8", "replace") if isinstance(k, bytes) else k: v for k, v in obj.items()}
     if ARRAY_TAG not in fields:
         return obj
+    if len({type(k) for k in obj}) > 1:  # b"data" and "data" would both be read as the one field
+        raise ProtocolError(ERROR_MALFORMED, f"array encoding mixes str and bytes keys: {clip_keys(obj)}")
     if set(fields) != ARRAY_FIELDS:
-        raise ProtocolError(ERROR_MALFORMED, f"array encoding must have keys dtype, shape, data; got {sorted(fields)}")
+        raise ProtocolError(ERROR_MALFORMED, f"array encoding must have keys dtype, shape, data; got {clip_keys(fields)}")
     dtype, shape, data = fields["dtype"], fields["shape"], fields["data"]
     if not isinstance(dtype, str) or dtype not in _WIRE_DTYPES:
-        raise ProtocolError(ERROR_MALFORMED, f"array dtype {dtype!r} is not one of {sorted(ARRAY_DTYPES)}")
-    if not isinstance(shape, list) or not all(isinstance(d, int) and d >= 0 for d in shape):
-        raise ProtocolError(ERROR_MALFORMED, f"array shape must be a list of non-negative ints, got {shape!r}")
+        raise ProtocolError(ERROR_MALFORMED, f"array dtype {clip(dtype)} is not one of {sorted(ARRAY_DTYPES)}")
+    # bool is an int subclass; a shape of True/False is not what any encoder writes
+    if not isinstance(shape, list) or not all(type(d) is int and d >= 0 for d in shape):
+        raise ProtocolError(ERROR_MALFORMED, f"array shape must be a list of non-negative ints, got {clip(shape)}")
+    if len(shape) > 64:  # also keeps the byte count below printed ints' 4300-digit limit
+        raise ProtocolError(ERROR_MALFORMED, f"array has {len(shape)} axes; numpy takes at most 64")
     if not isinstance(data, bytes):
         raise ProtocolError(ERROR_MALFORMED, "array data must be msgpack bin bytes")
     wire_dtype = _WIRE_DTYPES[dtype]
     expected = math.prod(shape) * wire_dtype.itemsize
     if len(data) != expected:
         raise ProtocolError(
-            ERROR_MALFORMED, f"array of dtype {dtype} and shape {shape} needs {expected} bytes, got {len(data)}"
+            ERROR_MALFORMED, f"array of dtype {dtype} and shape {clip(shape)} needs {cut(str(expected))} bytes, got {len(data)}"
         )
-    return np.frombuffer(data, dtype=wire_dtype).reshape(shape).astype(wire_dtype.newbyteorder("="), copy=False)
+    try:  # numpy refuses an empty array whose other axes overflow its size
+        array = np.frombuffer(data, dtype=wire_dtype).reshape(shape)
+    except ValueError as exc:
+        raise ProtocolError(ERROR_MALFORMED, f"array of shape {clip(shape)} cannot be built: {cut(str(exc))}") from None
+    return array.astype(wire_dtype.newbyteorder("="), copy=False)
+
+# msgpack header byte -> bytes of the length field that follows it (str, bin) or of the payload
+# (numbers); containers and extension types are handled apart.
+_LENGTH_FIELD = {0xC4: 1, 0xC5: 2, 0xC6: 4, 0xD9: 1, 0xDA: 2, 0xDB: 4}
+_FIXED_PAYLOAD = {0xCA: 4, 0xCB: 8, 0xCC: 1, 0xCD: 2, 0xCE: 4, 0xCF: 8, 0xD0: 1, 0xD1: 2, 0xD2: 4, 0xD3: 8}
+_CONTAINER = {0xDC: (2, 1), 0xDD: (4, 1), 0xDE: (2, 2), 0xDF: (4, 2)}  # -> (count bytes, items per count)
+
+
+def count_objects(data: bytes, max_objects: int = MAX_OBJECTS, max_nesting: int = MAX_NESTING) -> int:
+    """msgpack objects in ``data`` (every map key, value and array element counts one), read from
+    the headers alone without building anything, so the cost is at most max_objects steps whatever
+    the frame holds. Raises ProtocolError(ERROR_MALFORMED) past either limit or on an extension
+    type; stops quietly at bytes that are not msgpack, which the decoder then rejects by name."""
+    pos, objects, remaining = 0, 0, [1]  # remaining: items still to read in each open container
+    while remaining:
+        if remaining[-1] == 0:
+            remaining.pop()
+            continue
+        remaining[-1] -= 1
+        objects += 1
+        if objects > max_objects:
+            raise ProtocolError(ERROR_MALFORMED, f"more than {max_objects} msgpack objects in one message")
+        if pos >= len(data):
+            break
+        head = data[pos]
+        pos += 1
+        items = 0
+        if 0x80 <= head <= 0x8F:
+            items = 2 * (head & 0x0F)
+        elif 0x90 <= head <= 0x9F:
+            items = head & 0x0F
+        elif 0xA0 <= head <= 0xBF:
+            pos += head & 0x1F
+        elif head in _LENGTH_FIELD:
+            width = _LENGTH_FIELD[head]
+            pos += width + int.from_bytes(data[pos : pos + width], "big")
+        elif head in _FIXED_PAYLOAD:
+            pos += _FIXED_PAYLOAD[head]
+        elif head in _CONTAINER:
+            width, per = _CONTAINER[head]
+            items = per * int.from_bytes(data[pos : pos + width], "big")
+            pos += width
+        elif 0xC7 <= head <= 0xC9 or 0xD4 <= head <= 0xD8:
+            raise ProtocolError(ERROR_MALFORMED, "msgpack extension types are not part of the protocol")
+        elif head == 0xC1:
+            break  # never used by msgpack
+        # else: nil, bool or a fixint, one byte
+        if items:
+            remaining.append(items)
+            if len(remaining) - 1 > max_nesting:
+                raise ProtocolError(ERROR_MALFORMED, f"msgpack nested deeper than {max_nesting}")
+    return objects
+
+
+def observation_objects(spec: PolicySpec, max_worlds: int) -> int:
+    """msgpack objects in the largest valid observation (max_worlds worlds, a list of prompts), as
+    count_objects counts them: the limit on objects must be at least this."""
+    def array(ndim):  # the map, its keys and values, the shape's ints
+        return 1 + 2 * len(ARRAY_FIELDS) + ndim
+
+    n_cameras = len(spec.cameras)
+    return 1 + (n_cameras + 2) + n_cameras * array(4) + array(3) + 1 + max_worlds
 
 
 def pack(message: dict) -> bytes:
@@ -134,16 +234,19 @@ def pack(message: dict) -> bytes:
     return msgpack.packb(message, default=_encode_value, use_bin_type=True)
 
 
-def unpack(data: bytes | str) -> dict:
-    """Decode msgpack bytes to a message map; raises ProtocolError(ERROR_MALFORMED) on anything else."""
+def unpack(data: bytes | str, max_objects: int = MAX_OBJECTS) -> dict:
+    """Decode msgpack bytes to a message map; raises ProtocolError(ERROR_MALFORMED) on anything else,
+    a message of more than max_objects objects (see count_objects) included, before decoding it."""
     if isinstance(data, str):
         raise ProtocolError(ERROR_MALFORMED, "messages must be binary msgpack frames, got a text frame")
+    count_objects(data, max_objects)
     try:
-        message = msgpack.unpackb(data, object_hook=_decode_array, raw=False, strict_map_key=True)
+        message = msgpack.unpackb(data, object_hook=_decode_array, raw=False, strict_map_key=True,
+                                  max_array_len=max_objects, max_map_len=max_objects)
     except ProtocolError:
         raise
     except Exception as exc:  # msgpack raises several unrelated types for broken input
-        raise ProtocolError(ERROR_MALFORMED, f"not valid msgpack: {type(exc).__name__}: {exc}") from None
+        raise ProtocolError(ERROR_MALFORMED, f"not valid msgpack: {type(exc).__name__}: {cut(str(exc))}") from None
     if not isinstance(message, dict):
         raise ProtocolError(ERROR_MALFORMED, f"a message must be a msgpack map, got {type(message).__name__}")
     return message
@@ -194,11 +297,11 @@ def validate_observation(observation: dict, spec: PolicySpec, max_worlds: int, m
     keys = image_keys(spec)
     required = {*keys.values(), STATE_KEY, PROMPT_KEY}
     missing = sorted(required - set(observation))
-    unexpected = sorted(map(str, set(observation) - required))
+    unexpected = set(observation) - required
     if missing or unexpected:
         raise ProtocolError(
             ERROR_BAD_REQUEST,
-            f"the observation must hold exactly the keys {sorted(required)}; missing {missing}, unexpected {unexpected}",
+            f"the observation must hold exactly the keys {sorted(required)}; missing {missing}, unexpected {clip_keys(unexpected)}",
         )
     proprio = observation[STATE_KEY]
     history = [spec.proprio_history, spec.action_dim]

@@ -11,7 +11,14 @@ the loop keeps answering health checks, validating other clients' requests and r
 ones. Requests that wait while the model is busy are batched along the world axis into the next
 call, which is where throughput under several clients comes from. Every bad request gets an
 error frame naming the problem and the connection stays open; only an oversized message (which
-cannot be read) or a client over the limit closes it.
+cannot be read) or a client over the limit closes it. Decoding runs on the loop, so it is bounded
+first: a frame of more than `max_message_objects` msgpack objects is refused from its headers
+before anything is built (`protocol.count_objects`).
+
+A slot is held from connect to close, and pings keep an idle connection open, so idle clients
+could hold every slot for `idle_timeout_s`. When all slots are taken, a new client instead takes
+the slot of the client longest without a valid request, once that is `evict_idle_s` or more
+(error replies do not count: a client cannot keep its slot by sending garbage).
 
 `server_timing` in each reply (milliseconds, server side):
   receive_ms    msgpack decode + validation
@@ -53,7 +60,12 @@ class ServerLimits:
     max_clients: int = 8
     max_worlds: int = 8  # worlds in one request, and in one batched policy call (a power of two
     # wastes no padding: warm-up compiles the power-of-two batch sizes up to it)
+    max_message_objects: int = protocol.MAX_OBJECTS  # msgpack objects in one request, counted before
+    # decoding (an observation of 4 cameras and 8 worlds has 80; millions of tiny ones would hold
+    # the event loop for seconds); must admit the largest valid observation
     idle_timeout_s: float = 300.0  # a connection that sends nothing for this long is closed
+    evict_idle_s: float = 5.0  # when every slot is taken, a client that has had no valid request
+    # answered for this long (or since connecting) gives its slot to a new client
     inference_timeout_s: float = 30.0  # a request waiting (queue + model) longer gets ERROR_TIMEOUT
     open_timeout_s: float = 10.0  # WebSocket handshake
     ping_interval_s: float = 20.0  # keepalive; a peer that misses a pong for as long is dropped
@@ -117,7 +129,14 @@ class PolicyServer:
         self.port = port
         self.started = time.monotonic()
         self.served = 0
-        self.clients = 0
+        needed = protocol.observation_objects(policy.spec, limits.max_worlds)
+        if limits.max_message_objects < needed:
+            raise ValueError(f"ServerLimits.max_message_objects is {limits.max_message_objects}; an observation of "
+                             f"{limits.max_worlds} worlds of this policy has {needed}")
+        # connection -> when it last had a valid request answered (or connected); None while a
+        # request is in flight, which makes it no candidate for eviction
+        self._idle_since: dict[ServerConnection, float | None] = {}
+        self._closing: set[asyncio.Task] = set()  # evictions under way (a task needs a reference)
         self._executor = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="policy")
         self._stop: asyncio.Event | None = None
         self._queue: asyncio.Queue[_Pending] | None = None
@@ -137,6 +156,10 @@ class PolicyServer:
         spec = self.policy.spec
         return {"protocol": protocol.PROTOCOL_VERSION, **spec.to_message(), "observation_spec": protocol.observation_spec(spec),
                 "limits": limits}
+
+    @property
+    def clients(self) -> int:
+        return len(self._idle_since)
 
     def health(self) -> dict:
         return {"status": "ok", "uptime_s": round(time.monotonic() - self.started, 3), "served": self.served}
@@ -182,8 +205,24 @@ class PolicyServer:
         if self._stop is not None:
             self._stop.set()
 
+    def _evict_idle(self) -> bool:
+        """Close the client longest without a valid request if that is evict_idle_s or more; True
+        if it was, its slot then being free at once."""
+        now = time.monotonic()
+        idle = [(since, c) for c, since in self._idle_since.items() if since is not None and now - since >= self.limits.evict_idle_s]
+        if not idle:
+            return False
+        since, victim = min(idle, key=lambda pair: pair[0])
+        del self._idle_since[victim]
+        log.info("client %s evicted: idle for %.1f s while the server was full", victim.remote_address, now - since)
+        # not awaited: a peer that never answers the close would hold up the new client
+        task = asyncio.create_task(victim.close(1000, f"idle for {now - since:.1f} s while the server was full"))
+        self._closing.add(task)
+        task.add_done_callback(self._closing.discard)
+        return True
+
     async def _handle(self, connection: ServerConnection) -> None:
-        if self.clients >= self.limits.max_clients:
+        if self.clients >= self.limits.max_clients and not self._evict_idle():
             reason = f"server busy: {self.clients} clients connected, limit {self.limits.max_clients}"
             try:
                 await connection.send(protocol.error_text(protocol.ERROR_BUSY, reason))
@@ -191,7 +230,7 @@ class PolicyServer:
             except ConnectionClosed:
                 pass
             return
-        self.clients += 1
+        self._idle_since[connection] = time.monotonic()
         try:
             await connection.send(protocol.pack(self.metadata()))
             while True:
@@ -200,19 +239,24 @@ class PolicyServer:
                 except TimeoutError:
                     await connection.close(1000, f"idle for {self.limits.idle_timeout_s} s")
                     return
+                if connection not in self._idle_since:
+                    return  # evicted; the frame arrived as the close went out
+                since = self._idle_since[connection]
+                self._idle_since[connection] = None
                 reply = await self._reply(data, time.perf_counter())
+                self._idle_since[connection] = since if isinstance(reply, str) else time.monotonic()
                 # A client that left mid-request raises ConnectionClosed here; nothing else to do.
                 await connection.send(reply if isinstance(reply, str) else protocol.pack(reply))
         except ConnectionClosed as exc:
             log.info("client %s left: %s", connection.remote_address, exc)
         finally:
-            self.clients -= 1
+            self._idle_since.pop(connection, None)
 
     async def _reply(self, data: bytes | str, arrived: float) -> dict | str:
         """The actions map, or the text frame of an error."""
         try:
             observation, batched = protocol.validate_observation(
-                protocol.unpack(data), self.policy.spec, self.limits.max_worlds, self.limits.max_prompt_chars
+                protocol.unpack(data, self.limits.max_message_objects), self.policy.spec, self.limits.max_worlds, self.limits.max_prompt_chars
             )
         except protocol.ProtocolError as exc:
             return protocol.error_text(exc.code, exc.message)
