@@ -201,6 +201,25 @@ def test_list_keys_prints_each_key_with_its_type_and_the_resolved_value(capsys):
     assert "Config sections: data, actions, loss, model, train, eval (--list-keys for their keys)." in capsys.readouterr().out
 
 
+# Every value is checked when the config is built: one line naming the key, the value and what is allowed.
+OUT_OF_RANGE = [
+    ("train.keep_checkpoints", "0", r"integer >= 1"),
+    ("train.log_every", "0", r"integer >= 1"),
+    ("train.steps", "0", r"integer >= 1"),
+    ("train.batch_size", "0", ""),
+    ("train.optimizer.lr", "-1e-3", r"finite number > 0"),
+    ("train.optimizer.lr", "nan", ""),
+    ("train.optimizer.lr", "inf", ""),
+    ("train.optimizer.b1", "1.5", r"\[0, 1\)"),
+    ("train.optimizer.warmup_steps", "-5", ""),
+    ("actions.n_components", "0", r"\[1, 16\]"),
+    ("actions.n_components", "17", ""),
+    ("data.val_fraction", "1.5", r"\(0, 1\)"),
+    ("data.episodes", "0", ""),
+    ("data.cameras", "side", r"names from"),
+]
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--exp", "ablaton_film"], "unknown experiment 'ablaton_film'; did you mean 'ablation_film'"),
     (["--exp", "ablation_film", "--set", "train.stpes=3"], "unknown config key 'train.stpes'.*did you mean 'train.steps'"),
@@ -210,23 +229,11 @@ def test_list_keys_prints_each_key_with_its_type_and_the_resolved_value(capsys):
     (["--exp", "ablation_film", "--set", "actions.kind=identity", "--set", "loss.action=l1+directional"],
      "needs actions.kind='compact'"),
     (["--exp", "ablation_film", "--sweep", "train.steps=1,x"], "'train.steps': 'x' is not a valid int"),
-    # Issue 38, case 5: every value checked when the config is built, one line naming key, value, range.
-    (["--exp", "ablation_film", "--set", "train.keep_checkpoints=0"], r"'train.keep_checkpoints': '0' is not allowed.*integer >= 1"),
-    (["--exp", "ablation_film", "--set", "train.log_every=0"], r"'train.log_every': '0' is not allowed.*integer >= 1"),
-    (["--exp", "ablation_film", "--set", "train.steps=0"], r"'train.steps': '0' is not allowed.*integer >= 1"),
-    (["--exp", "ablation_film", "--set", "train.batch_size=0"], r"'train.batch_size': '0' is not allowed"),
     (["--exp", "ablation_film", "--size", "tiny", "--set", "train.accum_steps=3"],
      r"'train.batch_size': 4 is not allowed \(expected a multiple of train.accum_steps=3\)"),
-    (["--exp", "ablation_film", "--set", "train.optimizer.lr=-1e-3"], r"'train.optimizer.lr': '-1e-3' is not allowed.*finite number > 0"),
-    (["--exp", "ablation_film", "--set", "train.optimizer.lr=nan"], r"'train.optimizer.lr': 'nan' is not allowed"),
-    (["--exp", "ablation_film", "--set", "train.optimizer.lr=inf"], r"'train.optimizer.lr': 'inf' is not allowed"),
-    (["--exp", "ablation_film", "--set", "train.optimizer.b1=1.5"], r"'train.optimizer.b1': '1.5' is not allowed.*\[0, 1\)"),
-    (["--exp", "ablation_film", "--set", "train.optimizer.warmup_steps=-5"], r"'train.optimizer.warmup_steps': '-5' is not allowed"),
-    (["--exp", "ablation_film", "--set", "actions.n_components=0"], r"'actions.n_components': '0' is not allowed.*\[1, 16\]"),
-    (["--exp", "ablation_film", "--set", "actions.n_components=17"], r"'actions.n_components': '17' is not allowed"),
-    (["--exp", "ablation_film", "--set", "data.val_fraction=1.5"], r"'data.val_fraction': '1.5' is not allowed.*\(0, 1\)"),
-    (["--exp", "ablation_film", "--set", "data.episodes=0"], r"'data.episodes': '0' is not allowed"),
-    (["--exp", "ablation_film", "--set", "data.cameras=side"], r"'data.cameras': 'side' is not allowed.*names from"),
+    *[(["--exp", "ablation_film", "--set", f"{key}={value}"],
+       f"'{re.escape(key)}': '{re.escape(value)}' is not allowed.*{allowed}")
+      for key, value, allowed in OUT_OF_RANGE],
     (["--exp", "ablation_film", "--set", "data.cameras=[front,top"], r"'data.cameras': '\[front,top' is not a valid tuple"),
     (["--exp", "ablation_film", "--sweep", "data.cameras=[front,top"], r"sweep 'data.cameras': unbalanced brackets"),
     (["--exp", "ablation_film", "--sweep", "train.steps=1,2", "train.steps=3"], r"'train.steps' is given twice"),

@@ -51,7 +51,7 @@ def test_timm_vit_parity(tmp_path, pixels, kind, name):
     else:
         save_file({k: v.contiguous() for k, v in model.state_dict().items()}, tmp_path / "model.safetensors")
         src = tmp_path
-    report = convert.main(["--from", kind, str(src), "--out", str(tmp_path / "out"), "--size", "tiny"])
+    report = convert.main(["--from", kind, str(src), "--out", str(tmp_path / "out"), "--architecture", "tiny"])
     assert report.missing == [] and report.unexpected == []
     assert "norm.weight" in report.unused and (name == "dino" or "attn_pool.latent" in report.unused)
     params = convert.load_params(tmp_path / "out")[name]
@@ -128,7 +128,7 @@ def test_an_explicit_size_the_source_does_not_have_is_one_line_naming_the_tensor
     model = hf_llama(dataclasses.replace(TINY.llm, width=48, heads=6, kv_heads=2))
     model.save_pretrained(tmp_path / "hf")
     command = [sys.executable, "-m", "vla_jax.weights.convert", "--from", "hf-llama", str(tmp_path / "hf"),
-               "--out", str(tmp_path / "out"), "--size", "tiny"]
+               "--out", str(tmp_path / "out"), "--architecture", "tiny"]
     result = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert result.returncode == 1 and "Traceback" not in result.stderr
     (line,) = [line for line in result.stderr.splitlines() if line.startswith("error:")]

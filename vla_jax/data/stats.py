@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vla_jax.atomic import read_json
 from vla_jax.actions.codec import PCA, compact_actions, fit_pca
 from vla_jax.actions.normalize import NormStats
 from vla_jax.actions.proprio import fit_feature_stats
@@ -100,13 +101,7 @@ def read_stats(path) -> dict:
     path = Path(path)
     if path.is_dir():
         path = path / STATS_FILE
-    try:
-        stats = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise FileNotFoundError(f"{path}: field '<file>': missing; expected the dataset statistics written by "
-                                f"`python -m vla_jax.data.build`") from None
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: field '<file>': not valid JSON ({e})") from None
+    stats = read_json(path, "the dataset statistics written by `python -m vla_jax.data.build`")
     if stats.get("version") != STATS_VERSION:
         raise ValueError(f"{path}: field 'version': got {stats.get('version')}; expected {STATS_VERSION} (statistics "
                          f"of older code: recompute them in place with `python -m vla_jax.data.build --processed "

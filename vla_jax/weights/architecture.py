@@ -17,6 +17,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from vla_jax.atomic import read_json
 from vla_jax.models.llama import LlamaConfig
 from vla_jax.models.vla import VLAConfig
 
@@ -42,13 +43,8 @@ def llama_from_hf_config(source: str | Path, base: LlamaConfig) -> LlamaConfig:
     with `base`'s run-time fields. Refuses what our decoder does not implement."""
     source = Path(source)
     path = (source if source.is_dir() else source.parent) / HF_CONFIG_FILE
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: not found; --from hf-llama without --size reads the architecture "
-                                "from the checkpoint's config.json")
-    try:
-        config = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    config = read_json(path, "the checkpoint's transformers config.json (--from hf-llama without --size "
+                             "reads the architecture from it)")
     rope = config.get("rope_parameters") or config.get("rope_scaling") or {}
     rope_type = rope.get("rope_type", rope.get("type", "default"))
     if rope_type != "default":
@@ -86,13 +82,8 @@ def read_model_config(weights_dir: str | Path) -> dict:
     if not Path(weights_dir).is_dir():
         raise FileNotFoundError(f"model.weights={weights_dir}: no such directory; expected the output of "
                                 "python -m vla_jax.weights.convert (or 'random')")
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: not found; expected the model config python -m vla_jax.weights.convert "
-                                "writes beside params.safetensors")
-    try:
-        record = json.loads(path.read_text())
-    except json.JSONDecodeError as err:
-        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    record = read_json(path, "the model config python -m vla_jax.weights.convert writes beside "
+                             "params.safetensors")
     if record.get("kind") not in KIND_PARTS or not isinstance(record.get("parts"), dict):
         raise ValueError(f"{path}: fields 'kind' (one of {list(KIND_PARTS)}) and 'parts' (a map) expected")
     for part, fields in record["parts"].items():

@@ -1,13 +1,14 @@
 """Convert a public checkpoint to a vla_jax parameter file, streaming one tensor at a time.
 
-    python -m vla_jax.weights.convert --from {openvla,hf-llama,timm-dinov2,timm-siglip} SRC --out DST [--size paper]
+    python -m vla_jax.weights.convert --from {openvla,hf-llama,timm-dinov2,timm-siglip} SRC --out DST [--architecture paper]
 
 DST is a directory: `params.safetensors` (our parameter paths, e.g. `llm/layers_3/attn/q_proj/kernel`,
 in the checkpoint's dtype), `model_config.json` (the architecture of the parts it holds,
 `vla_jax.weights.architecture`), `report.json` (converted, missing, unexpected and knowingly
-unused keys), and the LLaMA tokenizer files when SRC has them. The shapes converted to are a
-preset's (`--size`); without `--size`, `--from hf-llama` reads them from SRC's config.json and the
-other kinds take the `paper` preset's (OpenVLA's own). A shape mismatch stops the conversion
+unused keys), and the LLaMA tokenizer files when SRC has them. The shapes converted to are those
+of a named architecture (`--architecture`, `vla_jax.models.sizes.ARCHITECTURES`: the one a `--size`
+preset builds); without it, `--from hf-llama` reads them from SRC's config.json and the other kinds
+take the `paper` architecture's (OpenVLA's own). A shape mismatch stops the conversion
 with both names and shapes, before anything is written. `load_params` reads DST back; a run lays
 it over its initialised model with `vla_jax.weights.pretrained`.
 """
@@ -132,11 +133,11 @@ def load_params(path: str | Path) -> dict:
     return traverse_util.unflatten_dict({tuple(k.split("/")): jnp.asarray(file.read(k)) for k in file.keys()})
 
 
-def source_config(kind: str, src: str | Path, size: str | None) -> VLAConfig:
-    """The model config to convert into: the `size` preset's, or without one (see the module
-    docstring) the `paper` preset's with, for hf-llama, the LLM read from SRC's config.json."""
-    config = sizes.get_config(size or "paper")
-    if size is None and kind == "hf-llama":
+def source_config(kind: str, src: str | Path, architecture: str | None) -> VLAConfig:
+    """The model config to convert into: the named architecture, or without one (see the module
+    docstring) `paper` with, for hf-llama, the LLM read from SRC's config.json."""
+    config = sizes.get_config(architecture or "paper")
+    if architecture is None and kind == "hf-llama":
         config = dataclasses.replace(config, llm=llama_from_hf_config(src, config.llm))
     return config
 
@@ -146,11 +147,12 @@ def main(argv: list[str] | None = None) -> Report:
     parser.add_argument("--from", dest="kind", required=True, choices=KINDS)
     parser.add_argument("src", help="checkpoint directory or file")
     parser.add_argument("--out", required=True, help="output directory")
-    parser.add_argument("--size", default=None, choices=sizes.ARCHITECTURES.names(),
-                        help="model size whose shapes to convert to (default: hf-llama's own config.json, otherwise paper)")
+    parser.add_argument("--architecture", default=None, choices=sizes.ARCHITECTURES.names(),
+                        help="architecture whose shapes to convert to (default: hf-llama's own config.json, "
+                             "otherwise paper)")
     args = parser.parse_args(argv)
     try:
-        report = convert(args.kind, args.src, args.out, source_config(args.kind, args.src, args.size))
+        report = convert(args.kind, args.src, args.out, source_config(args.kind, args.src, args.architecture))
     except (ValueError, OSError) as err:  # a source that does not fit, a missing file: one line, no traceback
         raise SystemExit(f"error: {err}") from None
     print(report.summary())

@@ -36,18 +36,22 @@ def main(argv=None) -> int:
     imp.add_argument("--chunk", type=int, default=16, help="action chunk used for the compact-action statistics")
     args = parser.parse_args(argv)
     try:
-        if args.command == "export":
-            info = export_lerobot(args.dataset, args.out)
-            print(f"lerobot: {info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']} Hz in {args.out}")
-        else:
-            stats = import_lerobot(args.lerobot, args.out, args.map, val_fraction=args.val_fraction, seed=args.seed,
-                                   chunk=args.chunk)
-            counts = stats["counts"]
-            print(f"dataset: {counts['trajectories']} trajectories, {counts['frames']} frames in {args.out}")
+        print(_run(args))
+        return 0
     except (FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    return 0
+
+
+def _run(args: argparse.Namespace) -> str:
+    """Runs the command; returns its one-line summary."""
+    if args.command == "export":
+        info = export_lerobot(args.dataset, args.out)
+        return f"lerobot: {info['total_episodes']} episodes, {info['total_frames']} frames at {info['fps']} Hz in {args.out}"
+    stats = import_lerobot(args.lerobot, args.out, args.map, val_fraction=args.val_fraction, seed=args.seed,
+                           chunk=args.chunk)
+    counts = stats["counts"]
+    return f"dataset: {counts['trajectories']} trajectories, {counts['frames']} frames in {args.out}"
 
 
 if __name__ == "__main__":

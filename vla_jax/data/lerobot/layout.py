@@ -27,6 +27,7 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from vla_jax.atomic import read_json
 from vla_jax.rig import NUM_HAND_JOINTS, NUM_KEYPOINTS
 
 CODEBASE_VERSION = "v3.0"
@@ -87,13 +88,7 @@ def keypoint_names(cameras: tuple[str, ...]) -> list[str]:
 
 def read_info(root: Path) -> dict:
     path = root / INFO_PATH
-    try:
-        info = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"{path}: field '<file>': missing; expected a LeRobot v3 dataset folder "
-                         f"(meta/info.json, data/, videos/)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise ValueError(f"{path}: field '<file>': not JSON ({e}); expected LeRobot's info.json") from None
+    info = read_json(path, "a LeRobot v3 dataset folder's info.json (meta/info.json beside data/ and videos/)")
     version = info.get("codebase_version") if isinstance(info, dict) else None
     if not isinstance(version, str) or not version.startswith("v3."):
         raise ValueError(f"{path}: field 'codebase_version': got {version!r}; expected 'v3.x' (convert older "
