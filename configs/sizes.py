@@ -34,11 +34,6 @@ SIZES.register("tiny", SizePreset("tiny", "tests: tiny model, a handful of steps
     "model.lora.rank": 0,
     "eval.max_frames": 16,
     "eval.batch_size": 8,
-    # Closed loop end to end (rollout, outcomes, tables) on two worlds of a few steps: the
-    # rollout's own tests cover whole episodes.
-    "eval.closed_loop.n_worlds": 2,
-    "eval.closed_loop.rollout.max_steps": 6,
-    "eval.closed_loop.rollout.world_batch": 2,
 }))
 
 SMALL = {

@@ -90,9 +90,9 @@ def test_the_run_and_the_command_line_write_the_same_closed_loop_files(data_root
 
     closed_loop = ["--set", "eval.closed_loop.n_worlds=3", "--set", "eval.closed_loop.rollout.max_steps=4",
                    "--set", "eval.closed_loop.rollout.world_batch=2"]
-    assert main(["--exp", "ablation_film", "--size", "tiny", "--workdir", str(tmp_path), "--set",
+    assert main(["--exp", "paper", "--size", "tiny", "--workdir", str(tmp_path), "--set",
                  f"data.root={data_root}", *closed_loop]) == 0
-    evaluation = tmp_path / "ablation_film" / "full" / "seed_0" / "evaluation"
+    evaluation = tmp_path / "paper" / "full" / "seed_0" / "evaluation"
     out = tmp_path / "cli"
     assert evaluate_main(["--checkpoint", str(evaluation.parent), "--out", str(out)]) == 0
     for name in ("closed_loop.json", OUTCOMES_FILE):

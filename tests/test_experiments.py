@@ -1,11 +1,12 @@
 """Every registered experiment resolves and runs 2 steps at `tiny`; CLI errors are clear.
 
 The runs use tiny datasets built from synthetic recordings (tests/experiment_fixtures.py) under
-the cache names the experiments look up. Identical programs across experiments (the `full` arm
-appears in several) are compiled once through JAX's persistent compilation cache.
+the cache names the experiments look up. An experiment whose every run is a run of another
+(the single ablations, and `paper` at tiny, are parts of `ablation_all`) is run through that one.
 """
 
 import csv
+import dataclasses
 import functools
 import json
 import os
@@ -14,7 +15,6 @@ import re
 
 import jax
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
 from configs.arms import ARMS
 from configs.sizes import SIZES
@@ -37,18 +37,6 @@ def data_root(tmp_path_factory):
 @pytest.fixture(scope="module")
 def workdir(tmp_path_factory):
     return tmp_path_factory.mktemp("runs")
-
-
-@pytest.fixture(scope="module", autouse=True)
-def compile_cache(tmp_path_factory):
-    previous = jax.config.jax_compilation_cache_dir, jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_compilation_cache_dir", str(tmp_path_factory.mktemp("jax_cache")))
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-    compilation_cache.reset_cache()
-    yield
-    jax.config.update("jax_compilation_cache_dir", previous[0])
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", previous[1])
-    compilation_cache.reset_cache()
 
 
 def _run(name, data_root, workdir, *extra):
@@ -127,7 +115,31 @@ def test_prompts_vary_where_film_is_tested():
         (False, "tacit"), (True, "tacit"), (False, "explicit"), (True, "explicit")}
 
 
-@pytest.mark.parametrize("name", EXPERIMENTS.names())
+def _runs(name):
+    """The experiment's resolved tiny runs, without the experiment's name: what it trains."""
+    return [(label, dataclasses.replace(config, experiment=""))
+            for label, config in plan(EXPERIMENTS.get(name), ARMS, SIZES, Launch(size="tiny"))]
+
+
+def _covered_by(name):
+    """The largest other experiment of the same kind whose runs include every run of this one."""
+    experiment, runs = EXPERIMENTS.get(name), _runs(name)
+    covering = [other for other in EXPERIMENTS.names()
+                if EXPERIMENTS.get(other).kind == experiment.kind and len(_runs(other)) > len(runs)
+                and all(run in _runs(other) for run in runs)]
+    return max(covering, key=lambda other: len(_runs(other)), default=None)
+
+
+RUN_AT_TINY = [name for name in EXPERIMENTS.names() if _covered_by(name) is None]
+
+
+def test_only_experiments_whose_runs_another_one_makes_are_left_out():
+    left_out = {name: _covered_by(name) for name in EXPERIMENTS.names() if name not in RUN_AT_TINY}
+    assert left_out == {name: "ablation_all" for name in
+                        ("ablation_film", "ablation_aux", "ablation_postproc", "ablation_directional", "paper")}
+
+
+@pytest.mark.parametrize("name", RUN_AT_TINY)
 def test_every_experiment_runs_two_steps_at_tiny(name, data_root, workdir):
     assert _run(name, data_root, workdir) == 0
     exp_dir = workdir / name
@@ -165,8 +177,8 @@ def test_data_dataset_names_the_folder_to_train_on(tmp_path):
 
 
 def test_rerun_skips_finished_runs_and_seeds_and_sweeps(data_root, workdir, capsys):
-    assert _run("ablation_film", data_root, workdir) == 0
-    assert capsys.readouterr().out.count("done already, skipped") == 2
+    assert _run("ablation_all", data_root, workdir) == 0
+    assert capsys.readouterr().out.count("done already, skipped") == len(EXPERIMENTS.get("ablation_all").arms)
     assert main(["--exp", "ablation_aux", "--size", "tiny", "--workdir", str(workdir), "--dry-run",
                  "--seeds", "2", "--sweep", "train.optimizer.lr=1e-3,1e-4", "data.history=1,2"]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -260,7 +272,7 @@ def test_an_unwritable_folder_is_a_clear_message(flag, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("notebook, experiment", [
-    ("analyze_losses", "ablation_film"),
+    ("analyze_losses", "ablation_all"),
     ("trainer_overfitting", "trainer_overfitting"),
     ("action_space", "action_space"),
 ])

@@ -138,11 +138,13 @@ def test_step_zero_base_is_the_converted_one_and_computes_the_converted_model(da
 
     # LoRA and FiLM at their initial values: the same numbers as the converted model without them.
     batch = next(task.batches)
-    outputs, aux = vla.apply(state.params, batch, model, train=False)
+    # Jitted: op by op, every primitive of the model would compile on its own.
+    apply = jax.jit(vla.apply, static_argnums=2, static_argnames="train")
+    outputs, aux = apply(state.params, batch, model, train=False)
     plain = dataclasses.replace(model, lora=convert.NO_LORA, film=False)
     plain_params = overlay_params(overlay_params(vla.init(jax.random.key(1), plain), state.params),
                                   convert.load_params(weights))
-    plain_outputs, plain_aux = vla.apply(plain_params, batch, plain, train=False)
+    plain_outputs, plain_aux = apply(plain_params, batch, plain, train=False)
     for name in ("dino/patches", "siglip/patches", "projector/patches", "llm/hidden"):
         np.testing.assert_allclose(aux[name], plain_aux[name], atol=1e-5, rtol=1e-5)
     np.testing.assert_allclose(outputs["actions"], plain_outputs["actions"], atol=1e-5, rtol=1e-5)

@@ -15,8 +15,9 @@ from vla_jax.sim.teleop import Teleop
 @pytest.mark.parametrize("task", sorted(tasks.TASKS))
 def test_every_task_resets_and_steps_with_finite_state(task):
     env = make_env(task, "A", "mujoco")
-    state = env.reset(jax.random.split(jax.random.key(0), 2))
-    assert state.obs["proprio"].shape == (2, 23) and state.obs["keypoints"].shape == (2, 21, 3)
+    # Three worlds, as the teleoperator's test below: the same compiled programs.
+    state = env.reset(jax.random.split(jax.random.key(0), 3))
+    assert state.obs["proprio"].shape == (3, 23) and state.obs["keypoints"].shape == (3, 21, 3)
     hold = state.obs["proprio"]
     for _ in range(3):
         state = env.step(state, hold)
@@ -46,6 +47,7 @@ def test_same_seed_same_episode_and_forced_target():
     assert not np.allclose(np.asarray(other.obs["cube_pos"]), np.asarray(env.reset(keys).obs["cube_pos"]))
 
 
+@pytest.mark.slow  # MJX's step compiles for ~3 min on 2 cores (the bare engine as much as the env)
 def test_mjx_and_c_mujoco_agree_on_a_short_trajectory():
     c_env, mjx_env = make_env("pick", "A", "mujoco"), make_env("pick", "A", "mjx")
     keys = jax.random.split(jax.random.key(1), 1)
