@@ -34,5 +34,5 @@ def pytest_unconfigure(config):
 def pytest_xdist_auto_num_workers(config):
     """``-n auto`` (pyproject's addopts): one worker per core, at most 4. Each worker holds its own
     JAX, MuJoCo and torch (2-4 GiB); test modules stay whole on one worker (``--dist loadscope``),
-    so module fixtures are built once. On CI's 2 cores this takes the suite from ~14 to ~9.5 min."""
+    so module fixtures are built once."""
     return min(os.cpu_count() or 1, 4)

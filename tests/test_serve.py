@@ -510,3 +510,19 @@ def test_a_request_that_breaks_a_batched_call_fails_alone(server):
     result, want = outcomes[2]
     np.testing.assert_array_equal(result.actions, want)
     assert result.batch_worlds == 1  # rerun on its own after the batched call failed
+
+
+@pytest.mark.parametrize("setting, message", [
+    ("max_clients=0", "max_clients"),
+    ("max_clinets=2", "did you mean 'max_clients'"),
+    ("max_clients=two", "'max_clients': 'two' is not a valid int"),
+])
+def test_the_servers_own_set_errors_are_one_line_before_anything_loads(setting, message, tmp_path, capsys):
+    from vla_jax.serve.__main__ import main
+
+    missing = tmp_path / "no_checkpoint_here"
+    assert main(["--checkpoint", str(missing), "--port", "0", "--set", setting]) == 2
+    err = capsys.readouterr().err
+    errors = [line for line in err.splitlines() if line.startswith("error: --set: ")]
+    assert len(errors) == 1 and message in errors[0] and "Traceback" not in err, err
+    assert not missing.exists()
