@@ -1,5 +1,6 @@
 """A deterministic numpy policy and observations shared by the server tests (ours and openpi's client)."""
 
+import threading
 import time
 
 import numpy as np
@@ -10,6 +11,9 @@ from vla_jax.rig import CAMERAS
 from vla_jax.serve.server import ServerLimits
 
 R, H, K, A = 8, 2, 4, 23
+# Set while a "sleep:S" request is inside the model: tests that need requests to arrive during a
+# slow call wait for it instead of guessing how long the slow one takes to get there.
+MODEL_SLEEPING = threading.Event()
 
 
 class EchoPolicy:
@@ -36,7 +40,9 @@ class EchoPolicy:
             if prompt == "raise":
                 raise ValueError("the model refuses this prompt")
             if prompt.startswith("sleep:"):
+                MODEL_SLEEPING.set()
                 time.sleep(float(prompt.split(":")[1]))
+                MODEL_SLEEPING.clear()
         steps = np.arange(1, K + 1)[None, :, None]
         lengths = np.array([len(p) for p in prompts])[:, None, None]
         return last[:, None, :] + steps * brightness[:, None, None] + 0.001 * lengths

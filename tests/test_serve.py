@@ -24,7 +24,7 @@ from vla_jax.control.chunking import ChunkingConfig
 from vla_jax.serve import protocol
 from vla_jax.serve.client import PolicyClient, RobotInterface, ServerError
 from vla_jax.serve.server import PolicyServer, ServerLimits, ServerThread
-from tests.serve_fixtures import CAMERAS, LIMITS, A, EchoPolicy, H, K, R, expected_actions, observation
+from tests.serve_fixtures import CAMERAS, LIMITS, MODEL_SLEEPING, A, EchoPolicy, H, K, R, expected_actions, observation
 
 
 @pytest.fixture(scope="module")
@@ -464,13 +464,13 @@ def test_robot_interface_plays_chunks_and_switches_prompt_with_the_planner(serve
         assert robot.loop.prompts == [config.pass_prompt] and len(robot.timings) == 3
 
 
-def _concurrently(server, prompts, delay_s=0.15, sizes=None):
+def _concurrently(server, prompts, sizes=None):
     """Client 0 occupies the model with a slow request; the others arrive while it runs."""
     outcomes = {}
 
     def send(index, prompt):
         if index:
-            time.sleep(delay_s)
+            assert MODEL_SLEEPING.wait(timeout=5)
         obs = observation(n_worlds=1, seed=index, prompt=prompt, size=sizes[index] if sizes else R)
         with PolicyClient(server.uri, timeout_s=5) as client:
             try:

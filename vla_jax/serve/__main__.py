@@ -47,14 +47,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                         help="override a ServerLimits field, e.g. --set max_clients=2")
     args = parser.parse_args(argv)
-    # force: absl (imported by orbax) installs a root handler first, which would swallow INFO lines
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
 
     try:  # ServerLimits' own range checks raise ValueError, the override machinery ConfigError
         limits = apply_overrides(ServerLimits(), parse_assignments(args.overrides))
     except (ConfigError, ValueError) as err:
         print(f"error: --set: {err}", file=sys.stderr)
         return 2
+    # force: absl (imported by orbax) installs a root handler first, which would swallow INFO lines
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s", force=True)
     if not _is_loopback(args.host):
         log.warning("binding to %s: the protocol has no authentication; expose it only on a trusted network", args.host)
     try:
