@@ -3,8 +3,9 @@
 sees it; the keypoints in the observation are exactly the rendered sites."""
 
 import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
+import pathlib
+import subprocess
+import sys
 
 import jax
 import mujoco
@@ -92,3 +93,15 @@ def test_fixed_camera_pose_follows_opencv_convention(pointing_state):
     image = renderer.render_cameras(("top",))
     assert image.shape == (1, 64, 64, 3) and image.dtype == np.uint8 and image.std() > 5
     renderer.close()
+
+
+def test_the_entry_points_render_headless_without_mujoco_gl_set():
+    """`python experiments/run.py` imports MuJoCo long before its closed loop renders; the package
+    chooses EGL before any module can import it (the suite's conftest sets it, so a subprocess)."""
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    code = ("import sys; sys.argv = ['run.py']; import experiments.run, os; from vla_jax.sim import scene; "
+            "from vla_jax.sim.render import SceneRenderer; SceneRenderer(scene.build_model('A'), 16, 16); "
+            "print(os.environ['MUJOCO_GL'])")
+    done = subprocess.run([sys.executable, "-c", code], cwd=pathlib.Path(__file__).parent.parent, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.strip() == "egl", done.stderr[-2000:]

@@ -15,8 +15,6 @@ import argparse
 import dataclasses
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # offscreen rendering; must precede the first mujoco import
-
 from vla_jax.config.overrides import apply_overrides, parse_assignments
 from vla_jax.eval.closed_loop import evaluate_tasks, write_closed_loop
 from vla_jax.eval.config import checkpoint_closed_loop

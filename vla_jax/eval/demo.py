@@ -24,8 +24,6 @@ import dataclasses
 import json
 import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")  # headless offscreen rendering; must precede importing mujoco
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -82,9 +82,7 @@ def ensure_dataset(
 def _simulate(final: Path, task: str, collaborators: tuple[str, ...], episodes: int, seed: int,
               image_size: int, workers: int, dart_noise: float) -> None:
     """Record and post-process the episodes into `final` (raw/ and dataset/), published whole."""
-    # Imported here: a cached dataset needs no simulator (nor MuJoCo, whose GL backend must be
-    # chosen before it is first imported).
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    # Imported here: a cached dataset needs no simulator.
     from vla_jax.sim.generate import episode_targets, generate
 
     with staged(final) as work:

@@ -188,9 +188,7 @@ def train_and_evaluate(config: RunConfig, run_dir: str, exp_dir: str, resume: bo
     closed_loop = closed_loop_config(config)
     baselines = None if os.path.exists(os.path.join(exp_dir, BASELINES_FILE)) else evaluator.baselines()
     if closed_loop.n_worlds:
-        # Imported here: the simulator (MuJoCo, whose GL backend must be chosen before its first
-        # import) is only needed when closed-loop evaluation is on.
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        # Imported here: the simulator is only needed when closed-loop evaluation is on.
         from vla_jax.eval.closed_loop import baseline_metrics, evaluate_checkpoint, write_closed_loop
 
         # The final checkpoint, served as the model host serves it. closed_loop.json is written

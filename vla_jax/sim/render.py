@@ -8,7 +8,7 @@ principal point at the image centre ``cx = W / 2``, ``cy = H / 2`` (that is wher
 MuJoCo's camera frame looks down its -z with y up; ``world_from_camera = [R_mj diag(1, -1, -1) | p]``.
 MuJoCo's ``fovy`` is the vertical field of view and pixels are square: ``fx = fy = H / (2 tan(fovy / 2))``.
 
-Set ``MUJOCO_GL`` (egl here) before MuJoCo is first imported. Shadows, reflections and
+``vla_jax`` sets ``MUJOCO_GL=egl`` unless it is set (it must precede MuJoCo's first import). Shadows, reflections and
 multisampling are off: they cost ~10x and the policy needs none of them (ENVIRONMENT.md).
 """
 
