@@ -115,10 +115,11 @@ def test_prompts_vary_where_film_is_tested():
         (False, "tacit"), (True, "tacit"), (False, "explicit"), (True, "explicit")}
 
 
+@functools.cache  # asked once per pair of experiments at collection
 def _runs(name):
     """The experiment's resolved tiny runs, without the experiment's name: what it trains."""
-    return [(label, dataclasses.replace(config, experiment=""))
-            for label, config in plan(EXPERIMENTS.get(name), ARMS, SIZES, Launch(size="tiny"))]
+    return tuple((label, dataclasses.replace(config, experiment=""))
+                 for label, config in plan(EXPERIMENTS.get(name), ARMS, SIZES, Launch(size="tiny")))
 
 
 def _covered_by(name):
